@@ -1,0 +1,78 @@
+//! # pg-core: the PointGrasp geometry core
+//!
+//! Pure Rust, no Python: every function takes plain slices (`&[[f32; 3]]`
+//! points, flat images) and returns owned results or a [`PgError`]. Points
+//! are stored as `f32` and every sum (centroids, covariances, plane fits) is
+//! accumulated in `f64`. Frames follow the RealSense/Open3D camera convention:
+//! metres, x right, y down, z forward.
+//!
+//! Every randomised algorithm takes an explicit seed and produces the same
+//! result whatever the size of the rayon pool it runs in.
+//!
+//! Stages, in pipeline order:
+//! - [`depth`]: depth image + pinhole intrinsics -> points and their pixels.
+//! - [`voxel`]: voxel-grid down-sampling (centroid per voxel).
+//! - [`plane`]: seeded RANSAC support-plane segmentation with a prior normal.
+//! - [`hull`]: 2-D convex hull of plane inliers in the plane's own basis.
+//! - [`prism`]: polygonal-prism crop (PCL `ExtractPolygonalPrismData`).
+//! - [`cluster`]: DBSCAN and Euclidean clustering on a hashed grid.
+//! - [`outlier`]: statistical outlier removal (Open3D semantics).
+//! - [`pca`]: principal axes, PCA boxes and plane-aligned minimum-area boxes.
+
+pub mod cluster;
+pub mod depth;
+pub mod error;
+pub mod grid;
+pub mod hull;
+pub mod kdtree;
+pub mod outlier;
+pub mod pca;
+pub mod plane;
+pub mod prism;
+pub mod voxel;
+
+mod linalg;
+
+pub use error::{PgError, Result};
+
+/// A 3-D point in metres, camera frame unless a name says otherwise.
+pub type Point3 = [f32; 3];
+
+/// Reinterpret a flat `[x0, y0, z0, x1, ...]` buffer as points without copying.
+///
+/// # Errors
+/// [`PgError::Shape`] when the length is not a multiple of three.
+pub fn as_points<'a>(flat: &'a [f32], arg: &'static str) -> Result<&'a [Point3]> {
+    let (points, rest) = flat.as_chunks::<3>();
+    if !rest.is_empty() {
+        return Err(PgError::shape(arg, "a length divisible by 3", flat.len()));
+    }
+    Ok(points)
+}
+
+/// Check that every coordinate is finite; NaN or inf would poison every
+/// downstream sum, so the public entry points reject them up front.
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] naming `arg` and the first bad point.
+pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
+    match points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        None => Ok(()),
+        Some(i) => Err(PgError::invalid(
+            arg,
+            format!("point {i} has a non-finite coordinate {:?}", points[i]),
+        )),
+    }
+}
+
+/// Check that a scalar parameter is finite and strictly positive.
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] naming `arg`.
+pub fn check_positive(value: f64, arg: &'static str) -> Result<()> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(PgError::invalid(arg, format!("must be finite and > 0, got {value}")))
+    }
+}

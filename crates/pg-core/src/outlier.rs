@@ -1,0 +1,65 @@
+//! Statistical outlier removal (Rusu et al. 2008; PCL `StatisticalOutlierRemoval`),
+//! with Open3D's `remove_statistical_outlier` semantics exactly:
+//! - each point's mean distance to its `k` nearest neighbours, the point
+//!   itself included (so one of the k distances is 0);
+//! - the mean and the Bessel-corrected standard deviation of those means;
+//! - a point is kept when `0 < mean_i < mean + std_ratio * std` (so exact
+//!   duplicates, whose mean distance is 0, are dropped, as in Open3D).
+//!
+//! Complexity: O(N log N) k-d tree build + O(N k log N) queries, parallel
+//! over points (exact, so thread-count independent).
+
+use crate::kdtree::KdTree;
+use crate::{PgError, Point3, Result};
+use rayon::prelude::*;
+
+/// Indices (ascending) of the points kept.
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] for `k == 0`, a negative or non-finite ratio,
+/// or non-finite points.
+pub fn statistical_outlier_removal(points: &[Point3], k: usize, std_ratio: f64) -> Result<Vec<u32>> {
+    if k == 0 {
+        return Err(PgError::invalid("nb_neighbors", "must be >= 1"));
+    }
+    if !(std_ratio.is_finite() && std_ratio >= 0.0) {
+        return Err(PgError::invalid("std_ratio", format!("must be finite and >= 0, got {std_ratio}")));
+    }
+    crate::check_finite(points, "points")?;
+    if points.is_empty() {
+        return Ok(Vec::new());
+    }
+    let tree = KdTree::new(points);
+    let mean_dist: Vec<f64> = points
+        .par_iter()
+        .map_init(Vec::new, |buf, p| {
+            tree.knn(p, k, buf);
+            buf.iter().map(|&(d2, _)| d2.sqrt()).sum::<f64>() / buf.len() as f64
+        })
+        .collect();
+    let valid = mean_dist.iter().filter(|&&m| m > 0.0).count();
+    if valid < 2 {
+        // Open3D divides by (valid - 1) here; with no spread there is nothing to reject.
+        return Ok(points.iter().enumerate().filter(|&(i, _)| mean_dist[i] > 0.0).map(|(i, _)| i as u32).collect());
+    }
+    let cloud_mean = mean_dist.iter().filter(|&&m| m > 0.0).sum::<f64>() / valid as f64;
+    let sq_sum: f64 = mean_dist.iter().filter(|&&m| m > 0.0).map(|m| (m - cloud_mean).powi(2)).sum();
+    let std = (sq_sum / (valid - 1) as f64).sqrt();
+    let threshold = cloud_mean + std_ratio * std;
+    Ok(mean_dist.iter().enumerate().filter(|&(_, &m)| m > 0.0 && m < threshold).map(|(i, _)| i as u32).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drops_the_far_point() {
+        let mut pts: Vec<Point3> = (0..100).map(|i| [(i % 10) as f32 * 0.01, (i / 10) as f32 * 0.01, 1.0]).collect();
+        pts.push([1.0, 1.0, 1.0]);
+        let kept = statistical_outlier_removal(&pts, 8, 2.0).unwrap();
+        assert_eq!(kept.len(), 100);
+        assert!(!kept.contains(&100));
+        assert!(statistical_outlier_removal(&pts, 0, 2.0).is_err());
+    }
+}

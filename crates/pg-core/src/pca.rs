@@ -1,0 +1,225 @@
+//! Principal component analysis and oriented bounding boxes.
+//!
+//! - [`pca`]: centroid, covariance eigenvalues (descending) and a
+//!   right-handed eigenvector frame with a deterministic sign convention:
+//!   axes 0 and 1 have their largest-magnitude component positive, and
+//!   axis 2 = axis 0 x axis 1. (Open3D's `get_oriented_bounding_box` axes can
+//!   flip between calls; these never do.)
+//! - [`pca_box`]: the box spanned by the points along the PCA axes (what
+//!   Open3D's OBB computes, there from the 3-D hull vertices).
+//! - [`plane_aligned_box`]: the box standing on a given plane: its footprint
+//!   is the minimum-area rectangle of the points' projections (rotating
+//!   calipers over the 2-D convex hull, Freeman & Shapira 1975 / Toussaint
+//!   1983), its height runs from the plane to the highest point.
+//!
+//! Complexity: O(N) for PCA and the PCA box; O(N log N) for the
+//! plane-aligned box (hull), plus O(H) calipers.
+
+use crate::hull::{convex_hull_2d, plane_frame};
+use crate::linalg::{canonical_sign, mean_and_covariance, sorted_eigen, to_f64};
+use crate::{PgError, Point3, Result};
+use nalgebra::{Matrix3, Vector3};
+
+/// Principal axes of a cloud.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pca {
+    pub centroid: [f64; 3],
+    /// Covariance eigenvalues (population, /N), descending.
+    pub eigenvalues: [f64; 3],
+    /// `axes[k]` is the unit eigenvector of `eigenvalues[k]`.
+    pub axes: [[f64; 3]; 3],
+}
+
+/// An oriented box: `rotation` columns are the box axes (world from box),
+/// `extent` the full side lengths along them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrientedBox {
+    pub center: [f64; 3],
+    pub extent: [f64; 3],
+    pub rotation: [[f64; 3]; 3],
+}
+
+impl OrientedBox {
+    /// Axis `k` as a vector.
+    pub fn axis(&self, k: usize) -> Vector3<f64> {
+        Vector3::new(self.rotation[0][k], self.rotation[1][k], self.rotation[2][k])
+    }
+}
+
+fn v3(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn rows_from_columns(c: [Vector3<f64>; 3]) -> [[f64; 3]; 3] {
+    let m = Matrix3::from_columns(&c);
+    [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]]
+}
+
+/// PCA of `points` (see the module doc).
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] for an empty cloud, [`PgError::Degenerate`] when
+/// all points coincide (no axis is defined), non-finite points.
+pub fn pca(points: &[Point3]) -> Result<Pca> {
+    crate::check_finite(points, "points")?;
+    let (mean, cov, _) =
+        mean_and_covariance(points.iter().copied()).ok_or_else(|| PgError::too_few("pca", 0, 1))?;
+    if cov.trace() <= 0.0 {
+        return Err(PgError::degenerate("pca", "all points are identical"));
+    }
+    let (vals, vecs) = sorted_eigen(&cov, "pca")?;
+    let a0 = canonical_sign(vecs.column(0).into_owned().normalize());
+    let a1 = vecs.column(1).into_owned();
+    // Re-orthogonalise against a0 so the frame is exactly orthonormal.
+    let a1 = canonical_sign((a1 - a0 * a0.dot(&a1)).normalize());
+    let a2 = a0.cross(&a1);
+    Ok(Pca {
+        centroid: v3(&mean),
+        eigenvalues: [vals[0].max(0.0), vals[1].max(0.0), vals[2].max(0.0)],
+        axes: [v3(&a0), v3(&a1), v3(&a2)],
+    })
+}
+
+/// The box along the PCA axes that contains every point.
+///
+/// # Errors
+/// As [`pca`].
+pub fn pca_box(points: &[Point3]) -> Result<OrientedBox> {
+    let p = pca(points)?;
+    let axes = p.axes.map(|a| Vector3::new(a[0], a[1], a[2]));
+    let c = Vector3::new(p.centroid[0], p.centroid[1], p.centroid[2]);
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for q in points {
+        let d = to_f64(q) - c;
+        for k in 0..3 {
+            let t = d.dot(&axes[k]);
+            lo[k] = lo[k].min(t);
+            hi[k] = hi[k].max(t);
+        }
+    }
+    let mid = c + (0..3).map(|k| axes[k] * (lo[k] + hi[k]) * 0.5).fold(Vector3::zeros(), |a, b| a + b);
+    Ok(OrientedBox { center: v3(&mid), extent: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]], rotation: rows_from_columns(axes) })
+}
+
+/// Minimum-area enclosing rectangle of a convex CCW polygon: (angle of the
+/// first side, its length, the other side's length, centre).
+pub fn min_area_rectangle(hull: &[[f64; 2]]) -> ([f64; 2], f64, f64, [f64; 2]) {
+    let n = hull.len();
+    let mut best = (f64::INFINITY, [1.0, 0.0], 0.0, 0.0, [0.0, 0.0]);
+    // Rotating calipers: the optimal rectangle has a side collinear with a
+    // hull edge, so trying each edge direction is exact. O(H^2) projections
+    // would do; the monotone "caliper" pointers make it O(H).
+    let (mut i_max_u, mut i_max_v, mut i_min_u) = (0usize, 0usize, 0usize);
+    for e in 0..n {
+        let (a, b) = (hull[e], hull[(e + 1) % n]);
+        let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+        if len == 0.0 {
+            continue;
+        }
+        let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let v = [-u[1], u[0]];
+        let dot = |p: [f64; 2], d: [f64; 2]| (p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1];
+        if e == 0 {
+            for k in 0..n {
+                if dot(hull[k], u) > dot(hull[i_max_u], u) {
+                    i_max_u = k;
+                }
+                if dot(hull[k], v) > dot(hull[i_max_v], v) {
+                    i_max_v = k;
+                }
+                if dot(hull[k], u) < dot(hull[i_min_u], u) {
+                    i_min_u = k;
+                }
+            }
+        } else {
+            while dot(hull[(i_max_u + 1) % n], u) > dot(hull[i_max_u], u) {
+                i_max_u = (i_max_u + 1) % n;
+            }
+            while dot(hull[(i_max_v + 1) % n], v) > dot(hull[i_max_v], v) {
+                i_max_v = (i_max_v + 1) % n;
+            }
+            while dot(hull[(i_min_u + 1) % n], u) < dot(hull[i_min_u], u) {
+                i_min_u = (i_min_u + 1) % n;
+            }
+        }
+        let (u_lo, u_hi) = (dot(hull[i_min_u], u), dot(hull[i_max_u], u));
+        let v_hi = dot(hull[i_max_v], v); // v_lo = 0: the edge itself
+        let area = (u_hi - u_lo) * v_hi;
+        if area < best.0 {
+            let (cu, cv) = ((u_lo + u_hi) * 0.5, v_hi * 0.5);
+            let centre = [a[0] + u[0] * cu + v[0] * cv, a[1] + u[1] * cu + v[1] * cv];
+            best = (area, u, u_hi - u_lo, v_hi, centre);
+        }
+    }
+    (best.1, best.2, best.3, best.4)
+}
+
+/// The box standing on `plane` that encloses `points` (see the module doc).
+/// Axes: 0 = the footprint's long side, 1 = its short side, 2 = the plane
+/// normal (toward the camera side of the plane); heights below the plane
+/// are clamped to it.
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] / [`PgError::Degenerate`] when the footprint
+/// has fewer than three non-collinear projected points; bad plane.
+pub fn plane_aligned_box(points: &[Point3], plane: &[f64; 4]) -> Result<OrientedBox> {
+    let frame = plane_frame(plane)?;
+    crate::check_finite(points, "points")?;
+    let pts2: Vec<[f64; 2]> = points.iter().map(|p| frame.to_2d(p)).collect();
+    let hull_idx = convex_hull_2d(&pts2)?;
+    let hull: Vec<[f64; 2]> = hull_idx.iter().map(|&i| pts2[i]).collect();
+    let (u, mut len_u, mut len_v, centre) = min_area_rectangle(&hull);
+    let mut dir_u = [u[0], u[1]];
+    if len_v > len_u {
+        std::mem::swap(&mut len_u, &mut len_v);
+        dir_u = [-u[1], u[0]];
+    }
+    let top = points.iter().map(|p| frame.height(p)).fold(0.0f64, f64::max);
+    let ax0 = canonical_sign(frame.u * dir_u[0] + frame.v * dir_u[1]);
+    let ax2 = frame.n;
+    let ax1 = ax2.cross(&ax0);
+    let c = frame.to_3d(centre, top * 0.5);
+    Ok(OrientedBox { center: v3(&c), extent: [len_u, len_v, top], rotation: rows_from_columns([ax0, ax1, ax2]) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rotated_box_cloud() -> Vec<Point3> {
+        let (c, s) = (0.6f64.cos(), 0.6f64.sin());
+        let mut pts = Vec::new();
+        for i in 0..=20 {
+            for j in 0..=10 {
+                for k in 0..=4 {
+                    let (x, y, z) = (i as f64 * 0.01 - 0.1, j as f64 * 0.01 - 0.05, k as f64 * 0.01);
+                    pts.push([(c * x - s * y) as f32, (s * x + c * y) as f32, (1.0 - z) as f32]);
+                }
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn pca_frame_is_right_handed_and_sorted() {
+        let p = pca(&rotated_box_cloud()).unwrap();
+        assert!(p.eigenvalues[0] >= p.eigenvalues[1] && p.eigenvalues[1] >= p.eigenvalues[2]);
+        let a: Vec<Vector3<f64>> = p.axes.iter().map(|a| Vector3::new(a[0], a[1], a[2])).collect();
+        assert!((a[0].cross(&a[1]) - a[2]).norm() < 1e-12);
+        assert!((a[0].dot(&a[1])).abs() < 1e-12);
+        assert!(pca(&[[1.0; 3]; 4]).is_err());
+    }
+
+    #[test]
+    fn boxes_recover_extents() {
+        let pts = rotated_box_cloud();
+        let b = pca_box(&pts).unwrap();
+        assert!((b.extent[0] - 0.2).abs() < 1e-5 && (b.extent[1] - 0.1).abs() < 1e-5 && (b.extent[2] - 0.04).abs() < 1e-5);
+        let pb = plane_aligned_box(&pts, &[0.0, 0.0, -1.0, 1.0]).unwrap();
+        assert!((pb.extent[0] - 0.2).abs() < 1e-5, "{:?}", pb.extent);
+        assert!((pb.extent[1] - 0.1).abs() < 1e-5);
+        assert!((pb.extent[2] - 0.04).abs() < 1e-5);
+        assert!((pb.center[2] - 0.98).abs() < 1e-5);
+    }
+}

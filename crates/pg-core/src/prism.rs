@@ -1,0 +1,121 @@
+//! Polygonal-prism crop: the points above the table.
+//!
+//! PCL `ExtractPolygonalPrismData` semantics: a point is kept when its signed
+//! height above the plane (positive on the normal's side, i.e. toward the
+//! camera) lies in `[min_height, max_height]` and its projection onto the
+//! plane falls inside the convex hull polygon. `margin` grows the polygon by
+//! moving every edge outward by that distance (a mitred offset), so objects
+//! standing on the table's rim are not clipped; negative values shrink it.
+//!
+//! The polygon must be convex and counter-clockwise in the plane frame of
+//! [`crate::hull::plane_frame`] — what [`crate::hull::plane_hull`] returns.
+//!
+//! Complexity: O(N) height tests, O(N_above · H) polygon tests for the points
+//! that pass the height test (most table points fail it first).
+
+use crate::hull::{plane_frame, PlaneFrame};
+use crate::{PgError, Point3, Result};
+
+/// Height band and hull margin for [`prism_crop`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrismOptions {
+    pub min_height: f64,
+    pub max_height: f64,
+    pub margin: f64,
+}
+
+/// Indices (ascending) of the points inside the prism.
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] for a bad plane, fewer than 3 polygon
+/// vertices, a non-convex or clockwise polygon, `min_height > max_height`,
+/// non-finite values.
+pub fn prism_crop(points: &[Point3], plane: &[f64; 4], polygon: &[[f64; 2]], opts: &PrismOptions) -> Result<Vec<u32>> {
+    let frame = plane_frame(plane)?;
+    check_options(opts)?;
+    let edges = edge_lines(polygon, opts.margin)?;
+    crate::check_finite(points, "points")?;
+    Ok(points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| inside(&frame, &edges, p, opts))
+        .map(|(i, _)| i as u32)
+        .collect())
+}
+
+fn check_options(opts: &PrismOptions) -> Result<()> {
+    if !(opts.min_height.is_finite() && opts.max_height.is_finite() && opts.margin.is_finite()) {
+        return Err(PgError::invalid("min_height/max_height/margin", "must be finite"));
+    }
+    if opts.min_height > opts.max_height {
+        return Err(PgError::invalid("min_height", format!("{} > max_height {}", opts.min_height, opts.max_height)));
+    }
+    Ok(())
+}
+
+/// Each edge as an inward unit normal `(a, b)` and offset `c` with
+/// `a x + b y + c >= 0` inside (after the margin).
+fn edge_lines(polygon: &[[f64; 2]], margin: f64) -> Result<Vec<[f64; 3]>> {
+    if polygon.len() < 3 {
+        return Err(PgError::too_few("prism polygon", polygon.len(), 3));
+    }
+    if polygon.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(PgError::invalid("polygon", "non-finite vertex"));
+    }
+    let n = polygon.len();
+    let mut lines = Vec::with_capacity(n);
+    for i in 0..n {
+        let (a, b) = (polygon[i], polygon[(i + 1) % n]);
+        let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+        let len = (ex * ex + ey * ey).sqrt();
+        if len == 0.0 {
+            return Err(PgError::invalid("polygon", format!("repeated vertex {i}")));
+        }
+        // Left normal of a CCW edge points inside.
+        let (nx, ny) = (-ey / len, ex / len);
+        lines.push([nx, ny, -(nx * a[0] + ny * a[1]) + margin]);
+    }
+    for i in 0..n {
+        let (a, b, c) = (polygon[i], polygon[(i + 1) % n], polygon[(i + 2) % n]);
+        let turn = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
+        if turn < 0.0 {
+            return Err(PgError::invalid("polygon", "must be convex and counter-clockwise (as plane_hull returns it)"));
+        }
+    }
+    Ok(lines)
+}
+
+#[inline]
+fn inside(frame: &PlaneFrame, edges: &[[f64; 3]], p: &Point3, opts: &PrismOptions) -> bool {
+    let h = frame.height(p);
+    if !(h >= opts.min_height && h <= opts.max_height) {
+        return false;
+    }
+    let [x, y] = frame.to_2d(p);
+    edges.iter().all(|e| e[0] * x + e[1] * y + e[2] >= 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keeps_points_above_inside() {
+        // Table z = 1 facing the camera at the origin: normal (0,0,-1), d = 1.
+        let plane = [0.0, 0.0, -1.0, 1.0];
+        let f = plane_frame(&plane).unwrap();
+        let corners: Vec<[f64; 2]> = [[-0.2f32, -0.2, 1.0], [0.2, -0.2, 1.0], [0.2, 0.2, 1.0], [-0.2, 0.2, 1.0]]
+            .iter()
+            .map(|p| f.to_2d(p))
+            .collect();
+        let hull = crate::hull::convex_hull_2d(&corners).unwrap();
+        let poly: Vec<[f64; 2]> = hull.iter().map(|&i| corners[i]).collect();
+        let pts = [[0.0, 0.0, 0.95], [0.0, 0.0, 1.0], [0.3, 0.0, 0.95], [0.0, 0.0, 0.5], [0.21, 0.0, 0.95]];
+        let opts = PrismOptions { min_height: 0.01, max_height: 0.3, margin: 0.0 };
+        assert_eq!(prism_crop(&pts, &plane, &poly, &opts).unwrap(), vec![0]);
+        let opts = PrismOptions { margin: 0.02, ..opts };
+        assert_eq!(prism_crop(&pts, &plane, &poly, &opts).unwrap(), vec![0, 4]);
+        let cw: Vec<[f64; 2]> = poly.iter().rev().copied().collect();
+        assert!(prism_crop(&pts, &plane, &cw, &opts).is_err());
+    }
+}

@@ -1,0 +1,343 @@
+//! `pointgrasp._core`: thin PyO3 bindings over `pg-core`.
+//!
+//! Every function follows one shape: borrow and check the numpy inputs
+//! (`arrays`), then run the core inside [`run`], which releases the GIL,
+//! executes on PointGrasp's own rayon pool (sized by `set_num_threads`), and
+//! turns core errors — and, defensively, any panic — into Python exceptions
+//! (`errors`). Nothing here computes geometry.
+
+mod arrays;
+mod errors;
+
+use arrays::{mat3_out, points_out, polygon, rows_out, vector};
+use errors::{invalid, to_py};
+use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods, PyArrayDescrMethods};
+use pyo3::prelude::*;
+use std::sync::{Arc, Mutex};
+
+static POOL: Mutex<Option<Arc<rayon::ThreadPool>>> = Mutex::new(None);
+
+fn build_pool(n: usize) -> PyResult<Arc<rayon::ThreadPool>> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .thread_name(|i| format!("pointgrasp-{i}"))
+        .build()
+        .map(Arc::new)
+        .map_err(|e| errors::InternalError::new_err(format!("cannot start thread pool: {e}")))
+}
+
+fn pool() -> PyResult<Arc<rayon::ThreadPool>> {
+    let mut guard = POOL.lock().map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))?;
+    if let Some(p) = guard.as_ref() {
+        return Ok(p.clone());
+    }
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let p = build_pool(n)?;
+    *guard = Some(p.clone());
+    Ok(p)
+}
+
+/// Release the GIL, run `f` on the pool, map errors and panics.
+fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -> PyResult<T> {
+    let pool = pool()?;
+    let out = py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| pool.install(f))));
+    match out {
+        Ok(r) => r.map_err(to_py),
+        Err(payload) => {
+            let what = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(errors::InternalError::new_err(format!("internal error in pointgrasp core: {what}")))
+        }
+    }
+}
+
+/// Set the number of worker threads the core uses (>= 1). Results do not
+/// depend on it; only speed does.
+#[pyfunction]
+fn set_num_threads(n: usize) -> PyResult<()> {
+    if n == 0 {
+        return Err(invalid("n", "must be >= 1"));
+    }
+    let p = build_pool(n)?;
+    *POOL.lock().map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
+    Ok(())
+}
+
+/// The number of worker threads the core uses.
+#[pyfunction]
+fn get_num_threads() -> PyResult<usize> {
+    Ok(pool()?.current_num_threads())
+}
+
+enum DepthBuf<'py> {
+    U16(PyReadonlyArray2<'py, u16>),
+    F32(PyReadonlyArray2<'py, f32>),
+}
+
+/// Back-project a depth image (H, W) uint16 (raw units, divided by
+/// `depth_scale`) or float32 (metres) into camera-frame points.
+/// Returns `(points (N, 3) float32, pixels (N,) uint32)` where
+/// `pixels = v * W + u`.
+#[pyfunction]
+#[pyo3(signature = (depth, fx, fy, cx, cy, *, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1))]
+#[allow(clippy::too_many_arguments)]
+fn depth_to_points<'py>(
+    py: Python<'py>,
+    depth: &Bound<'py, PyAny>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    depth_scale: f64,
+    min_depth_m: f64,
+    max_depth_m: f64,
+    border_px: u32,
+    stride: u32,
+) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+    let arr = depth
+        .cast::<PyUntypedArray>()
+        .map_err(|_| invalid("depth", "expected a numpy array of shape (H, W)"))?;
+    if arr.ndim() != 2 {
+        return Err(invalid("depth", format!("expected shape (H, W), got shape {:?}", arr.shape())));
+    }
+    let (h, w) = (arr.shape()[0], arr.shape()[1]);
+    let (width, height) = (
+        u32::try_from(w).map_err(|_| invalid("depth", "image too wide"))?,
+        u32::try_from(h).map_err(|_| invalid("depth", "image too tall"))?,
+    );
+    let buf = if arr.dtype().is_equiv_to(&numpy::dtype::<u16>(py)) {
+        DepthBuf::U16(depth.extract()?)
+    } else if arr.dtype().is_equiv_to(&numpy::dtype::<f32>(py)) {
+        DepthBuf::F32(depth.extract()?)
+    } else {
+        return Err(invalid("depth", format!("expected uint16 (raw units) or float32 (metres), got {}", arr.dtype())));
+    };
+    let not_contig = || invalid("depth", "array must be C-contiguous (use np.ascontiguousarray)");
+    let image = match &buf {
+        DepthBuf::U16(a) => pg_core::depth::DepthImage::U16(a.as_slice().map_err(|_| not_contig())?),
+        DepthBuf::F32(a) => pg_core::depth::DepthImage::F32(a.as_slice().map_err(|_| not_contig())?),
+    };
+    let intr = pg_core::depth::Intrinsics { width, height, fx, fy, cx, cy };
+    let opts = pg_core::depth::DepthOptions { depth_scale, min_depth_m, max_depth_m, border_px, stride };
+    let cloud = run(py, || pg_core::depth::depth_to_points(image, &intr, &opts))?;
+    Ok((points_out(py, cloud.points)?, PyArray1::from_vec(py, cloud.pixels)))
+}
+
+/// Voxel-grid down-sampling (centroid per voxel, Open3D's grid).
+/// Returns `(points (M, 3) float32, voxel_of_input (N,) uint32)`.
+#[pyfunction]
+fn voxel_down_sample<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    voxel: f64,
+) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let out = run(py, || pg_core::voxel::voxel_down_sample(pts, voxel))?;
+    Ok((points_out(py, out.points)?, PyArray1::from_vec(py, out.voxel_of_input)))
+}
+
+/// Seeded RANSAC plane segmentation. Returns `(plane (4,) float64 [a, b, c, d]
+/// with a unit normal facing the viewpoint, inliers (K,) uint32, iterations)`.
+#[pyfunction]
+#[pyo3(signature = (points, *, distance_threshold=0.01, max_iterations=1000, confidence=0.999, seed=0, prior_normal=None, max_angle_deg=20.0, viewpoint=None))]
+#[allow(clippy::too_many_arguments)]
+fn segment_plane<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    distance_threshold: f64,
+    max_iterations: usize,
+    confidence: f64,
+    seed: u64,
+    prior_normal: Option<&Bound<'py, PyAny>>,
+    max_angle_deg: f64,
+    viewpoint: Option<&Bound<'py, PyAny>>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>, usize)> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let opts = pg_core::plane::PlaneOptions {
+        distance_threshold,
+        max_iterations,
+        confidence,
+        seed,
+        prior_normal: prior_normal.map(|g| vector::<3>(g, "prior_normal")).transpose()?,
+        max_angle_rad: max_angle_deg.to_radians(),
+        viewpoint: viewpoint.map(|v| vector::<3>(v, "viewpoint")).transpose()?.unwrap_or([0.0; 3]),
+    };
+    let fit = run(py, || pg_core::plane::segment_plane(pts, &opts))?;
+    Ok((PyArray1::from_vec(py, fit.plane.to_vec()), PyArray1::from_vec(py, fit.inliers), fit.iterations))
+}
+
+/// Convex hull of `points[indices]` (all points if None) projected onto
+/// `plane`, in the plane's own 2-D basis. Returns `(polygon (H, 2) float64
+/// counter-clockwise, vertices (H, 3) float32 on the plane, vertex_indices (H,)
+/// uint32 into points)`.
+#[pyfunction]
+#[pyo3(signature = (points, plane, indices=None))]
+fn plane_hull<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+    indices: Option<&Bound<'py, PyAny>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let plane = vector::<4>(plane, "plane")?;
+    let idx = indices.map(|i| arrays::indices(i, "indices")).transpose()?;
+    let hull = run(py, || pg_core::hull::plane_hull(pts, idx.as_deref(), &plane))?;
+    Ok((rows_out(py, hull.polygon)?, points_out(py, hull.vertices)?, PyArray1::from_vec(py, hull.indices)))
+}
+
+/// Indices (counter-clockwise) of the convex hull of 2-D points (N, 2).
+#[pyfunction]
+fn convex_hull_2d<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<u32>>> {
+    let pts = polygon(points, "points")?;
+    let hull = run(py, || pg_core::hull::convex_hull_2d(&pts))?;
+    Ok(PyArray1::from_vec(py, hull.into_iter().map(|i| i as u32).collect()))
+}
+
+/// 2-D coordinates of points projected onto `plane`, in the basis
+/// `plane_hull` uses. Returns (N, 2) float64.
+#[pyfunction]
+fn plane_coordinates<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let plane = vector::<4>(plane, "plane")?;
+    let out = run(py, || {
+        let f = pg_core::hull::plane_frame(&plane)?;
+        pg_core::check_finite(pts, "points")?;
+        Ok(pts.iter().map(|q| f.to_2d(q)).collect::<Vec<_>>())
+    })?;
+    rows_out(py, out)
+}
+
+/// Polygonal-prism crop (PCL ExtractPolygonalPrismData): indices of points
+/// whose height above `plane` is in [min_height, max_height] and whose
+/// projection is inside `polygon` (from `plane_hull`) grown by `margin`.
+#[pyfunction]
+#[pyo3(signature = (points, plane, polygon, *, min_height, max_height, margin=0.0))]
+fn prism_crop<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+    polygon: &Bound<'py, PyAny>,
+    min_height: f64,
+    max_height: f64,
+    margin: f64,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let plane = vector::<4>(plane, "plane")?;
+    let poly = arrays::polygon(polygon, "polygon")?;
+    let opts = pg_core::prism::PrismOptions { min_height, max_height, margin };
+    let idx = run(py, || pg_core::prism::prism_crop(pts, &plane, &poly, &opts))?;
+    Ok(PyArray1::from_vec(py, idx))
+}
+
+/// DBSCAN (Open3D semantics: min_points counts the point itself, noise = -1).
+/// Returns labels (N,) int32.
+#[pyfunction]
+fn dbscan<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, eps: f64, min_points: usize) -> PyResult<Bound<'py, PyArray1<i32>>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let c = run(py, || pg_core::cluster::dbscan(pts, eps, min_points))?;
+    Ok(PyArray1::from_vec(py, c.labels))
+}
+
+/// Euclidean clustering (connected components within `eps`), clusters of
+/// min_size..=max_size points; others labelled -1. Returns labels (N,) int32.
+#[pyfunction]
+#[pyo3(signature = (points, eps, *, min_size=1, max_size=usize::MAX))]
+fn euclidean_clusters<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    eps: f64,
+    min_size: usize,
+    max_size: usize,
+) -> PyResult<Bound<'py, PyArray1<i32>>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let c = run(py, || pg_core::cluster::euclidean_clusters(pts, eps, min_size, max_size))?;
+    Ok(PyArray1::from_vec(py, c.labels))
+}
+
+/// Statistical outlier removal (Open3D semantics). Returns kept indices (K,) uint32.
+#[pyfunction]
+fn statistical_outlier_removal<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    nb_neighbors: usize,
+    std_ratio: f64,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let kept = run(py, || pg_core::outlier::statistical_outlier_removal(pts, nb_neighbors, std_ratio))?;
+    Ok(PyArray1::from_vec(py, kept))
+}
+
+type Pca3<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+
+/// PCA: `(centroid (3,), eigenvalues (3,) descending, axes (3, 3))` where
+/// `axes[k]` is the k-th principal axis; right-handed, deterministic signs.
+#[pyfunction]
+fn pca<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let r = run(py, || pg_core::pca::pca(pts))?;
+    Ok((PyArray1::from_vec(py, r.centroid.to_vec()), PyArray1::from_vec(py, r.eigenvalues.to_vec()), mat3_out(py, r.axes)?))
+}
+
+fn box_out<'py>(py: Python<'py>, b: pg_core::pca::OrientedBox) -> PyResult<Pca3<'py>> {
+    Ok((PyArray1::from_vec(py, b.center.to_vec()), PyArray1::from_vec(py, b.extent.to_vec()), mat3_out(py, b.rotation)?))
+}
+
+/// Box along the PCA axes: `(center (3,), extent (3,), rotation (3, 3))`,
+/// rotation columns = box axes.
+#[pyfunction]
+fn pca_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let b = run(py, || pg_core::pca::pca_box(pts))?;
+    box_out(py, b)
+}
+
+/// Box standing on `plane`: minimum-area footprint rectangle (rotating
+/// calipers), height from the plane to the highest point. Axes: long side,
+/// short side, plane normal. Returns `(center, extent, rotation)`.
+#[pyfunction]
+fn plane_aligned_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, plane: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let plane = vector::<4>(plane, "plane")?;
+    let b = run(py, || pg_core::pca::plane_aligned_box(pts, &plane))?;
+    box_out(py, b)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(depth_to_points, m)?)?;
+    m.add_function(wrap_pyfunction!(voxel_down_sample, m)?)?;
+    m.add_function(wrap_pyfunction!(segment_plane, m)?)?;
+    m.add_function(wrap_pyfunction!(plane_hull, m)?)?;
+    m.add_function(wrap_pyfunction!(convex_hull_2d, m)?)?;
+    m.add_function(wrap_pyfunction!(plane_coordinates, m)?)?;
+    m.add_function(wrap_pyfunction!(prism_crop, m)?)?;
+    m.add_function(wrap_pyfunction!(dbscan, m)?)?;
+    m.add_function(wrap_pyfunction!(euclidean_clusters, m)?)?;
+    m.add_function(wrap_pyfunction!(statistical_outlier_removal, m)?)?;
+    m.add_function(wrap_pyfunction!(pca, m)?)?;
+    m.add_function(wrap_pyfunction!(pca_box, m)?)?;
+    m.add_function(wrap_pyfunction!(plane_aligned_box, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,47 @@
+"""The geometry core, as typed Python functions over numpy arrays.
+
+Each function is implemented in Rust (``pointgrasp._core``, crate ``pg-core``):
+inputs are checked, borrowed without copying when they are C-contiguous
+float32, processed with the GIL released, and returned as new numpy arrays.
+Points are ``(N, 3)`` float32 in the camera frame (metres, x right, y down,
+z forward); float64 input is accepted and converted.
+
+See each function's docstring (``help(pointgrasp.geometry.segment_plane)``)
+for its semantics and reference.
+"""
+
+from pointgrasp._core import (
+    convex_hull_2d,
+    dbscan,
+    depth_to_points,
+    euclidean_clusters,
+    get_num_threads,
+    pca,
+    pca_box,
+    plane_aligned_box,
+    plane_coordinates,
+    plane_hull,
+    prism_crop,
+    segment_plane,
+    set_num_threads,
+    statistical_outlier_removal,
+    voxel_down_sample,
+)
+
+__all__ = [
+    "convex_hull_2d",
+    "dbscan",
+    "depth_to_points",
+    "euclidean_clusters",
+    "get_num_threads",
+    "pca",
+    "pca_box",
+    "plane_aligned_box",
+    "plane_coordinates",
+    "plane_hull",
+    "prism_crop",
+    "segment_plane",
+    "set_num_threads",
+    "statistical_outlier_removal",
+    "voxel_down_sample",
+]
