@@ -29,6 +29,7 @@ pub mod outlier;
 pub mod pca;
 pub mod plane;
 pub mod prism;
+pub mod render;
 pub mod voxel;
 
 mod linalg;

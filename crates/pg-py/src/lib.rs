@@ -8,6 +8,7 @@
 
 mod arrays;
 mod errors;
+mod render;
 
 use arrays::{mat3_out, points_out, polygon, rows_out, vector};
 use errors::{invalid, to_py};
@@ -323,6 +324,7 @@ fn plane_aligned_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, plane: &B
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
+    render::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;

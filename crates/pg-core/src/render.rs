@@ -1,0 +1,1 @@
+//! Ray-cast depth rendering of triangle meshes (owned by the synth work; see issue 3).

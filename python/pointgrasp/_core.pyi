@@ -1,0 +1,74 @@
+# Type stubs for the private extension module `pointgrasp._core` (crate pg-py).
+# Checked against the compiled module by `mypy.stubtest` in `make lint`.
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+__all__: list[str]
+
+class PointGraspError(ValueError): ...
+class InvalidInputError(PointGraspError): ...
+class DegenerateInputError(PointGraspError): ...
+class NoModelFoundError(PointGraspError): ...
+class InternalError(PointGraspError): ...
+
+_F32 = npt.NDArray[np.float32]
+_F64 = npt.NDArray[np.float64]
+_U32 = npt.NDArray[np.uint32]
+_I32 = npt.NDArray[np.int32]
+_Vec = npt.ArrayLike | Sequence[float]
+
+def set_num_threads(n: int) -> None: ...
+def get_num_threads() -> int: ...
+def depth_to_points(
+    depth: npt.NDArray[np.uint16] | _F32,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    *,
+    depth_scale: float = 1000.0,
+    min_depth_m: float = 0.0,
+    max_depth_m: float = ...,
+    border_px: int = 0,
+    stride: int = 1,
+) -> tuple[_F32, _U32]: ...
+def voxel_down_sample(points: _F32 | _F64, voxel: float) -> tuple[_F32, _U32]: ...
+def segment_plane(
+    points: _F32 | _F64,
+    *,
+    distance_threshold: float = 0.01,
+    max_iterations: int = 1000,
+    confidence: float = 0.999,
+    seed: int = 0,
+    prior_normal: _Vec | None = None,
+    max_angle_deg: float = 20.0,
+    viewpoint: _Vec | None = None,
+) -> tuple[_F64, _U32, int]: ...
+def plane_hull(
+    points: _F32 | _F64, plane: _Vec, indices: npt.ArrayLike | None = None
+) -> tuple[_F64, _F32, _U32]: ...
+def convex_hull_2d(points: _F64 | _F32) -> _U32: ...
+def plane_coordinates(points: _F32 | _F64, plane: _Vec) -> _F64: ...
+def prism_crop(
+    points: _F32 | _F64,
+    plane: _Vec,
+    polygon: _F64 | _F32,
+    *,
+    min_height: float,
+    max_height: float,
+    margin: float = 0.0,
+) -> _U32: ...
+def dbscan(points: _F32 | _F64, eps: float, min_points: int) -> _I32: ...
+def euclidean_clusters(
+    points: _F32 | _F64, eps: float, *, min_size: int = 1, max_size: int = ...
+) -> _I32: ...
+def statistical_outlier_removal(
+    points: _F32 | _F64, nb_neighbors: int, std_ratio: float
+) -> _U32: ...
+def pca(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
+def pca_box(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
+def plane_aligned_box(points: _F32 | _F64, plane: _Vec) -> tuple[_F64, _F64, _F64]: ...
