@@ -7,7 +7,30 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
-__all__: list[str]
+__all__ = [
+    "DegenerateInputError",
+    "InternalError",
+    "InvalidInputError",
+    "NoModelFoundError",
+    "PointGraspError",
+    "__version__",
+    "convex_hull_2d",
+    "dbscan",
+    "depth_to_points",
+    "euclidean_clusters",
+    "fit_primitives",
+    "get_num_threads",
+    "pca",
+    "pca_box",
+    "plane_aligned_box",
+    "plane_coordinates",
+    "plane_hull",
+    "prism_crop",
+    "segment_plane",
+    "set_num_threads",
+    "statistical_outlier_removal",
+    "voxel_down_sample",
+]
 
 class PointGraspError(ValueError): ...
 class InvalidInputError(PointGraspError): ...
@@ -72,3 +95,11 @@ def statistical_outlier_removal(
 def pca(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
 def pca_box(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
 def plane_aligned_box(points: _F32 | _F64, plane: _Vec) -> tuple[_F64, _F64, _F64]: ...
+def fit_primitives(
+    points: _F32 | _F64,
+    plane: _Vec,
+    *,
+    seed: int = 0,
+    iterations: int = 200,
+    threshold: float = 0.002,
+) -> list[dict[str, object]]: ...

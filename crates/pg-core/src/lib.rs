@@ -21,6 +21,7 @@
 
 pub mod cluster;
 pub mod depth;
+pub mod fit;
 pub mod error;
 pub mod grid;
 pub mod hull;

@@ -321,6 +321,72 @@ fn plane_aligned_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, plane: &B
     box_out(py, b)
 }
 
+/// Fit every primitive (sphere, upright cylinder, lying cylinder, plane-aligned
+/// box) to an object's points standing on `plane`. Returns one dict per
+/// candidate that could be fitted: `{"shape", "rms", "inlier_fraction", ...}`
+/// with `center`/`radius` (sphere), `center`/`axis`/`radius`/`length`/`upright`
+/// (cylinder) or `center`/`extent`/`rotation` (box). `rms` is the RMS distance
+/// of the points to the fitted solid's surface.
+#[pyfunction]
+#[pyo3(signature = (points, plane, *, seed=0, iterations=200, threshold=0.002))]
+fn fit_primitives<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+    seed: u64,
+    iterations: usize,
+    threshold: f64,
+) -> PyResult<Bound<'py, pyo3::types::PyList>> {
+    use pg_core::fit::{fit_box, fit_lying_cylinder, fit_sphere, fit_upright_cylinder, FitOptions, Primitive};
+    use pyo3::types::{PyDict, PyList};
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let plane = vector::<4>(plane, "plane")?;
+    let opts = FitOptions { seed, iterations, threshold };
+    let fits = run(py, || {
+        // Validate shared arguments once so a bad call raises instead of returning [].
+        pg_core::hull::plane_frame(&plane)?;
+        pg_core::check_positive(threshold, "threshold")?;
+        pg_core::check_finite(pts, "points")?;
+        if iterations == 0 {
+            return Err(pg_core::PgError::InvalidArgument { arg: "iterations", msg: "must be >= 1".into() });
+        }
+        Ok([fit_sphere(pts, &opts), fit_upright_cylinder(pts, &plane, &opts), fit_lying_cylinder(pts, &plane, &opts), fit_box(pts, &plane, &opts)]
+            .into_iter()
+            .filter_map(|r| r.ok())
+            .collect::<Vec<_>>())
+    })?;
+    let out = PyList::empty(py);
+    for f in fits {
+        let d = PyDict::new(py);
+        match f.primitive {
+            Primitive::Sphere { center, radius } => {
+                d.set_item("shape", "sphere")?;
+                d.set_item("center", center.to_vec())?;
+                d.set_item("radius", radius)?;
+            }
+            Primitive::Cylinder { center, axis, radius, length, upright } => {
+                d.set_item("shape", "cylinder")?;
+                d.set_item("center", center.to_vec())?;
+                d.set_item("axis", axis.to_vec())?;
+                d.set_item("radius", radius)?;
+                d.set_item("length", length)?;
+                d.set_item("upright", upright)?;
+            }
+            Primitive::Box(b) => {
+                d.set_item("shape", "box")?;
+                d.set_item("center", b.center.to_vec())?;
+                d.set_item("extent", b.extent.to_vec())?;
+                d.set_item("rotation", mat3_out(py, b.rotation)?)?;
+            }
+        }
+        d.set_item("rms", f.rms)?;
+        d.set_item("inlier_fraction", f.inlier_fraction)?;
+        out.append(d)?;
+    }
+    Ok(out)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
@@ -341,5 +407,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pca, m)?)?;
     m.add_function(wrap_pyfunction!(pca_box, m)?)?;
     m.add_function(wrap_pyfunction!(plane_aligned_box, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_primitives, m)?)?;
     Ok(())
 }

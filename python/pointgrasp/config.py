@@ -1,0 +1,187 @@
+"""Every PointGrasp threshold, in one typed configuration.
+
+Load from TOML with :meth:`PipelineConfig.from_toml` (``--config FILE`` on
+the CLI); unknown keys are errors, so a typo never silently falls back to a
+default. Sections mirror the pipeline stages; every field carries its unit.
+Defaults and the measurements behind them are documented in
+``docs/config.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["ConfigError", "PipelineConfig"]
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is invalid."""
+
+
+@dataclass
+class DepthConfig:
+    #: D435 minimum range is ~0.17 m at 848x480; nearer depths are no data.
+    min_depth_m: float = 0.15
+    max_depth_m: float = 1.2
+    #: The paper masks the image edges, where D435 depth is least reliable.
+    border_px: int = 8
+    stride: int = 1
+
+
+@dataclass
+class VoxelConfig:
+    #: Plane and clustering run on voxel centroids; shape fitting on full resolution.
+    size_m: float = 0.004
+
+
+@dataclass
+class PlaneConfig:
+    distance_threshold_m: float = 0.01
+    max_iterations: int = 1000
+    confidence: float = 0.999
+    seed: int = 0
+    #: With a gravity vector, planes tilted more than this are not the table.
+    max_angle_deg: float = 20.0
+    #: Fewer inlier voxels than this (or fraction below min_inlier_fraction): no table.
+    min_inliers: int = 400
+    min_inlier_fraction: float = 0.1
+
+
+@dataclass
+class PrismConfig:
+    #: Above the RANSAC band's noise; objects lose only their bottom few mm.
+    min_height_m: float = 0.006
+    max_height_m: float = 0.35
+    margin_m: float = 0.0
+
+
+@dataclass
+class ClusterConfig:
+    eps_m: float = 0.012
+    min_points: int = 6
+    #: Clusters with fewer full-resolution points are ignored.
+    min_object_points: int = 60
+    #: Larger footprints are furniture or clutter, not graspable objects.
+    max_object_extent_m: float = 0.35
+
+
+@dataclass
+class OutlierConfig:
+    nb_neighbors: int = 16
+    std_ratio: float = 2.5
+
+
+@dataclass
+class ShapeConfig:
+    fit_threshold_m: float = 0.002
+    fit_iterations: int = 200
+    seed: int = 0
+    #: A simpler shape wins when its residual is within this factor of the best.
+    simpler_shape_tolerance: float = 1.15
+    #: Best residual above this (plus the sensor's sigma) → "irregular".
+    irregular_rms_m: float = 0.003
+    #: Fraction of points within fit_threshold_m needed to accept a curved fit.
+    min_inlier_fraction: float = 0.5
+    #: Footprints less elongated than this are gripped across the approach.
+    elongation_ratio: float = 1.2
+
+
+@dataclass
+class HandleConfig:
+    #: "simple" only, or "auto": run the handle segmenter when one is configured.
+    mode: str = "simple"
+    model_path: str | None = None
+    min_handle_points: int = 30
+    min_handle_fraction: float = 0.05
+    dbscan_eps_m: float = 0.01
+    dbscan_min_points: int = 5
+
+
+@dataclass
+class PipelineConfig:
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    plane: PlaneConfig = field(default_factory=PlaneConfig)
+    prism: PrismConfig = field(default_factory=PrismConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    outlier: OutlierConfig = field(default_factory=OutlierConfig)
+    shape: ShapeConfig = field(default_factory=ShapeConfig)
+    handle: HandleConfig = field(default_factory=HandleConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first bad value."""
+        for section in dataclasses.fields(self):
+            obj = getattr(self, section.name)
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                name = f"{section.name}.{f.name}"
+                if isinstance(v, bool) or v is None or isinstance(v, str):
+                    continue
+                if isinstance(v, (int, float)) and not math.isfinite(v) and f.name != "max_depth_m":
+                    raise ConfigError(f"{name} must be finite, got {v}")
+                if isinstance(v, (int, float)) and v < 0:
+                    raise ConfigError(f"{name} must be >= 0, got {v}")
+        positive = {
+            "voxel.size_m": self.voxel.size_m,
+            "plane.distance_threshold_m": self.plane.distance_threshold_m,
+            "cluster.eps_m": self.cluster.eps_m,
+            "shape.fit_threshold_m": self.shape.fit_threshold_m,
+            "depth.stride": self.depth.stride,
+        }
+        for name, v in positive.items():
+            if v <= 0:
+                raise ConfigError(f"{name} must be > 0, got {v}")
+        if self.depth.max_depth_m <= self.depth.min_depth_m:
+            raise ConfigError("depth.max_depth_m must be > depth.min_depth_m")
+        if self.prism.max_height_m <= self.prism.min_height_m:
+            raise ConfigError("prism.max_height_m must be > prism.min_height_m")
+        if self.handle.mode not in ("simple", "auto"):
+            raise ConfigError(f"handle.mode must be 'simple' or 'auto', got {self.handle.mode!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PipelineConfig:
+        kwargs: dict[str, Any] = {}
+        sections = {f.name: f for f in dataclasses.fields(cls)}
+        for key, values in data.items():
+            if key not in sections:
+                raise ConfigError(f"unknown config section [{key}] (known: {', '.join(sections)})")
+            if not isinstance(values, dict):
+                raise ConfigError(f"[{key}] must be a table")
+            section_cls = type(getattr(cls(), key))
+            known = {f.name: f for f in dataclasses.fields(section_cls)}
+            for k in values:
+                if k not in known:
+                    raise ConfigError(f"unknown key {key}.{k} (known: {', '.join(known)})")
+            defaults = section_cls()
+            for k, v in values.items():
+                want = type(getattr(defaults, k))
+                if want is float and isinstance(v, int) and not isinstance(v, bool):
+                    values[k] = float(v)
+                elif getattr(defaults, k) is not None and not isinstance(values[k], want):
+                    raise ConfigError(f"{key}.{k} must be {want.__name__}, got {type(v).__name__}")
+            kwargs[key] = section_cls(**values)
+        return cls(**kwargs)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> PipelineConfig:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ConfigError(f"{path}: cannot read config ({e})") from e
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
