@@ -119,21 +119,32 @@ class Shape:
     size: tuple[float, ...]  # sphere (r,), box (sx, sy, sz), cylinder (r, length)
     yaw_deg: float = 0.0
 
-    def width_across(self, axis_world_xy) -> float:
-        """True extent of the object's footprint along a horizontal axis."""
-        a = np.asarray(axis_world_xy, float)[:2]
+    def width_across(self, axis_world, through_world) -> float:
+        """True grasp width: the chord of the object's footprint along the
+        horizontal direction ``axis_world`` through the point ``through_world``."""
+        a = np.asarray(axis_world, float)[:2]
         a /= np.linalg.norm(a)
+        q = np.asarray(through_world, float)[:2] - np.asarray(self.center)
+        if self.kind in ("sphere", "upright"):
+            r = self.size[0]
+            b = q @ a
+            disc = b * b - (q @ q - r * r)
+            return 2 * math.sqrt(disc) if disc > 0 else 0.0
         yaw = math.radians(self.yaw_deg)
         ux = np.array([math.cos(yaw), math.sin(yaw)])
         uy = np.array([-math.sin(yaw), math.cos(yaw)])
-        if self.kind == "sphere":
-            return 2 * self.size[0]
-        if self.kind == "upright":
-            return 2 * self.size[0]
-        if self.kind == "box":
-            return abs(a @ ux) * self.size[0] + abs(a @ uy) * self.size[1]
-        r, length = self.size  # lying: axis along ux
-        return abs(a @ ux) * length + abs(a @ uy) * 2 * r
+        half = (self.size[0] / 2, self.size[1] / 2) if self.kind == "box" else (self.size[1] / 2, self.size[0])
+        # Slab intersection of the line q + t a with the rectangle |x.ux| <= hx, |x.uy| <= hy.
+        t0, t1 = -np.inf, np.inf
+        for u, h in ((ux, half[0]), (uy, half[1])):
+            qa, aa = q @ u, a @ u
+            if abs(aa) < 1e-12:
+                if abs(qa) > h:
+                    return 0.0
+                continue
+            lo, hi = sorted(((-h - qa) / aa, (h - qa) / aa))
+            t0, t1 = max(t0, lo), min(t1, hi)
+        return max(0.0, t1 - t0)
 
 
 def render(shapes: list[Shape], cam: Camera, intr: Intrinsics, table_half_m: float = 0.5) -> np.ndarray:
@@ -166,7 +177,7 @@ def d435_noise(depth: np.ndarray, intr: Intrinsics, rng: np.random.Generator) ->
     sigma = depth.astype(np.float64) ** 2 * 0.08 / (intr.fx * 0.05)
     white = rng.standard_normal(depth.shape)
     k = np.array([1, 4, 6, 4, 1], float)
-    k /= np.sqrt((k**2).sum()) * (k.sum() / np.sqrt((k**2).sum())) if False else k.sum()
+    k /= k.sum()
     sm = np.apply_along_axis(lambda r: np.convolve(r, k, mode="same"), 1, white)
     sm = np.apply_along_axis(lambda c: np.convolve(c, k, mode="same"), 0, sm)
     sm /= sm.std()

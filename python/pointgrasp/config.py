@@ -39,9 +39,13 @@ class DepthConfig:
 
 
 @dataclass
-class VoxelConfig:
-    #: Plane and clustering run on voxel centroids; shape fitting on full resolution.
-    size_m: float = 0.004
+class CoarseConfig:
+    #: Plane, hull, crop and clustering run on every stride_px-th pixel
+    #: (1/9 of the pixels at 3); each object's points are then recovered at
+    #: full resolution from its bounding box, so silhouettes stay exact.
+    stride_px: int = 3
+    #: Optional voxel down-sampling of the coarse cloud (0 = off).
+    voxel_m: float = 0.0
 
 
 @dataclass
@@ -77,7 +81,9 @@ class ClusterConfig:
 
 @dataclass
 class OutlierConfig:
-    nb_neighbors: int = 16
+    #: Statistical outlier removal on each object's fitting points (flying
+    #: pixels at silhouettes); 0 neighbours disables it.
+    nb_neighbors: int = 8
     std_ratio: float = 2.5
 
 
@@ -110,7 +116,7 @@ class HandleConfig:
 @dataclass
 class PipelineConfig:
     depth: DepthConfig = field(default_factory=DepthConfig)
-    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    coarse: CoarseConfig = field(default_factory=CoarseConfig)
     plane: PlaneConfig = field(default_factory=PlaneConfig)
     prism: PrismConfig = field(default_factory=PrismConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
@@ -135,7 +141,7 @@ class PipelineConfig:
                 if isinstance(v, (int, float)) and v < 0:
                     raise ConfigError(f"{name} must be >= 0, got {v}")
         positive = {
-            "voxel.size_m": self.voxel.size_m,
+            "coarse.stride_px": self.coarse.stride_px,
             "plane.distance_threshold_m": self.plane.distance_threshold_m,
             "cluster.eps_m": self.cluster.eps_m,
             "shape.fit_threshold_m": self.shape.fit_threshold_m,

@@ -42,7 +42,7 @@ __all__ = ["ObjectCloud", "PartSegmenter", "Pipeline", "handle_grasp"]
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 #: Fitting more points than this adds time, not accuracy (noise already averages out).
-MAX_FIT_POINTS = 3000
+MAX_FIT_POINTS = 1200
 #: D435 axial noise model (facts.md): sigma(z) = z^2 * s / (fx * B).
 D435_SUBPIXEL_PX = 0.08
 D435_BASELINE_M = 0.05
@@ -179,6 +179,7 @@ class Pipeline:
             timings[name] = (now - since) * 1e3
             return now
 
+        stride = cfg.coarse.stride_px * cfg.depth.stride
         pts, pix = g.depth_to_points(
             depth,
             intrinsics.fx,
@@ -189,15 +190,19 @@ class Pipeline:
             min_depth_m=cfg.depth.min_depth_m,
             max_depth_m=cfg.depth.max_depth_m,
             border_px=cfg.depth.border_px,
-            stride=cfg.depth.stride,
+            stride=stride,
         )
         t = lap("points", t0)
         empty = FrameResult(frame, None, [], timings, timestamp_s)
         if len(pts) < cfg.plane.min_inliers:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
-        vox, vmap = g.voxel_down_sample(pts, cfg.voxel.size_m)
-        t = lap("voxel", t)
+        if cfg.coarse.voxel_m > 0:
+            pts, vmap = g.voxel_down_sample(pts, cfg.coarse.voxel_m)
+            first = np.zeros(len(pts), dtype=np.uint32)
+            first[vmap[::-1]] = pix[::-1]  # a representative pixel per voxel
+            pix = first
+            t = lap("voxel", t)
         prior = None
         if gravity is not None:
             prior = np.asarray(gravity, dtype=np.float64).reshape(3)
@@ -205,7 +210,7 @@ class Pipeline:
                 prior = None  # a broken IMU sample must not break the frame
         try:
             plane, inliers, _ = g.segment_plane(
-                vox,
+                pts,
                 distance_threshold=cfg.plane.distance_threshold_m,
                 max_iterations=cfg.plane.max_iterations,
                 confidence=cfg.plane.confidence,
@@ -217,13 +222,17 @@ class Pipeline:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
         t = lap("plane", t)
-        if len(inliers) < cfg.plane.min_inliers or len(inliers) < cfg.plane.min_inlier_fraction * len(vox):
+        if len(inliers) < cfg.plane.min_inliers or len(inliers) < cfg.plane.min_inlier_fraction * len(pts):
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
-        polygon, _, _ = g.plane_hull(vox, plane, inliers)
+        try:
+            polygon, _, _ = g.plane_hull(pts, plane, inliers)
+        except DegenerateInputError:
+            timings["total"] = (time.perf_counter() - t0) * 1e3
+            return empty
         t = lap("hull", t)
         above = g.prism_crop(
-            vox,
+            pts,
             plane,
             polygon,
             min_height=cfg.prism.min_height_m,
@@ -233,49 +242,85 @@ class Pipeline:
         t = lap("crop", t)
         objects: list[ObjectResult] = []
         if len(above) >= cfg.cluster.min_points:
-            labels = g.dbscan(np.ascontiguousarray(vox[above]), cfg.cluster.eps_m, cfg.cluster.min_points)
+            above_pts = np.ascontiguousarray(pts[above])
+            labels = g.dbscan(above_pts, cfg.cluster.eps_m, cfg.cluster.min_points)
             t = lap("cluster", t)
-            objects = self._objects(pts, pix, vmap, above, labels, plane, intrinsics, depth.shape)
+            clouds = self._recover(depth, depth_scale, intrinsics, above_pts, pix[above], labels, plane)
+            t = lap("recover", t)
+            objects = self._objects(clouds, plane, intrinsics, depth.shape)
             t = lap("objects", t)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FrameResult(frame, plane, objects, timings, timestamp_s)
+
+    # ---- full-resolution recovery ---------------------------------------------
+
+    def _recover(
+        self,
+        depth: npt.NDArray[np.uint16] | F32,
+        depth_scale: float,
+        intr: Intrinsics,
+        coarse_pts: F32,
+        coarse_pix: npt.NDArray[np.uint32],
+        labels: npt.NDArray[np.int32],
+        plane: F64,
+    ) -> list[tuple[F32, npt.NDArray[np.uint32]]]:
+        """Each cluster's full-resolution points: the pixels of its bounding
+        box (grown by the coarse stride) whose points are above the table and
+        within eps of the cluster's coarse points."""
+        cfg = self.config
+        h_img, w_img = depth.shape
+        s = cfg.coarse.stride_px * cfg.depth.stride
+        b = cfg.depth.border_px
+        n = plane[:3] / np.linalg.norm(plane[:3])
+        d = plane[3] / np.linalg.norm(plane[:3])
+        valid = labels >= 0
+        if not valid.any():
+            return []
+        order = np.flatnonzero(valid)[np.argsort(labels[valid], kind="stable")]
+        counts = np.bincount(labels[valid])
+        clouds = []
+        for idx in np.split(order, np.cumsum(counts)[:-1]):
+            if len(idx) * s * s < cfg.cluster.min_object_points:
+                continue
+            u = coarse_pix[idx] % w_img
+            v = coarse_pix[idx] // w_img
+            u0, u1 = max(int(u.min()) - s, b), min(int(u.max()) + s, w_img - 1 - b)
+            v0, v1 = max(int(v.min()) - s, b), min(int(v.max()) + s, h_img - 1 - b)
+            sub = np.ascontiguousarray(depth[v0 : v1 + 1, u0 : u1 + 1])
+            roi_pts, roi_pix = g.depth_to_points(
+                sub,
+                intr.fx,
+                intr.fy,
+                intr.cx - u0,
+                intr.cy - v0,
+                depth_scale=depth_scale,
+                min_depth_m=cfg.depth.min_depth_m,
+                max_depth_m=cfg.depth.max_depth_m,
+                stride=cfg.depth.stride,
+            )
+            if len(roi_pts) == 0:
+                continue
+            height = roi_pts.astype(np.float64) @ n + d
+            band = np.flatnonzero((height >= cfg.prism.min_height_m) & (height <= cfg.prism.max_height_m))
+            cand = np.ascontiguousarray(roi_pts[band])
+            near = band[g.points_near(np.ascontiguousarray(coarse_pts[idx]), cand, cfg.cluster.eps_m)]
+            if len(near) < cfg.cluster.min_object_points:
+                continue
+            w_roi = u1 - u0 + 1
+            full_pix = ((v0 + roi_pix[near] // w_roi) * w_img + u0 + roi_pix[near] % w_roi).astype(np.uint32)
+            clouds.append((np.ascontiguousarray(roi_pts[near]), full_pix))
+        return clouds
 
     # ---- per object -------------------------------------------------------------
 
     def _objects(
         self,
-        pts: F32,
-        pix: npt.NDArray[np.uint32],
-        vmap: npt.NDArray[np.uint32],
-        above: npt.NDArray[np.uint32],
-        labels: npt.NDArray[np.int32],
+        clouds: list[tuple[F32, npt.NDArray[np.uint32]]],
         plane: F64,
         intr: Intrinsics,
         shape: tuple[int, ...],
     ) -> list[ObjectResult]:
         cfg = self.config
-        voxel_label = np.full(int(vmap.max()) + 1 if len(vmap) else 0, -1, dtype=np.int32)
-        voxel_label[above] = labels
-        point_label = voxel_label[vmap]
-        members = np.flatnonzero(point_label >= 0)
-        if len(members) == 0:
-            return []
-        order = members[np.argsort(point_label[members], kind="stable")]
-        counts = np.bincount(point_label[members])
-        n = _unit(plane[:3])
-        clouds: list[tuple[F32, npt.NDArray[np.uint32]]] = []
-        for idx in np.split(order, np.cumsum(counts)[:-1]):
-            if len(idx) < cfg.cluster.min_object_points:
-                continue
-            obj = pts[idx]
-            # Voxels at the object's foot mix in table points: re-test heights at full resolution.
-            h = obj.astype(np.float64) @ n + plane[3] / np.linalg.norm(plane[:3])
-            keep = h >= cfg.prism.min_height_m
-            idx, obj = idx[keep], obj[keep]
-            if len(idx) < cfg.cluster.min_object_points:
-                continue
-            clouds.append((np.ascontiguousarray(obj), pix[idx]))
-
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
             masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
@@ -302,9 +347,10 @@ class Pipeline:
         fit_pts = obj
         if len(fit_pts) > MAX_FIT_POINTS:
             fit_pts = np.ascontiguousarray(fit_pts[:: math.ceil(len(fit_pts) / MAX_FIT_POINTS)])
-        kept = g.statistical_outlier_removal(fit_pts, cfg.outlier.nb_neighbors, cfg.outlier.std_ratio)
-        if len(kept) >= cfg.cluster.min_object_points // 2:
-            fit_pts = np.ascontiguousarray(fit_pts[kept])
+        if cfg.outlier.nb_neighbors > 0:
+            kept = g.statistical_outlier_removal(fit_pts, cfg.outlier.nb_neighbors, cfg.outlier.std_ratio)
+            if len(kept) >= cfg.cluster.min_object_points // 2:
+                fit_pts = np.ascontiguousarray(fit_pts[kept])
         try:
             fbox = g.plane_aligned_box(fit_pts, plane)
         except DegenerateInputError:

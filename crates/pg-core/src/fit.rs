@@ -285,8 +285,10 @@ pub fn fit_upright_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptio
 pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions) -> Result<Fit> {
     check(points, 3, opts)?;
     let f = plane_frame(plane)?;
-    let footprint = plane_aligned_box(points, plane)?;
-    let axis = footprint.axis(0);
+    // The axis is the major principal direction of the footprint: for a
+    // long thin cylinder it is much steadier under noise than the edge
+    // direction of the minimum-area rectangle.
+    let axis = footprint_major_axis(points, &f)?;
     let across = f.n.cross(&axis);
     // Cross-section coordinates: (along `across`, height above the plane).
     let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
@@ -297,6 +299,31 @@ pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions
     let centre = f.origin + across * c.x + f.n * c.y + axis * ((t0 + t1) * 0.5);
     let prim = Primitive::Cylinder { center: v3(&centre), axis: v3(&axis), radius: r, length: t1 - t0, upright: false };
     Ok(score(prim, &all, opts.threshold))
+}
+
+fn footprint_major_axis(points: &[Point3], f: &crate::hull::PlaneFrame) -> Result<Vector3<f64>> {
+    let (mut su, mut sv) = (0.0, 0.0);
+    for p in points {
+        let [u, v] = f.to_2d(p);
+        su += u;
+        sv += v;
+    }
+    let n = points.len() as f64;
+    let (mu, mv) = (su / n, sv / n);
+    let (mut cuu, mut cuv, mut cvv) = (0.0, 0.0, 0.0);
+    for p in points {
+        let [u, v] = f.to_2d(p);
+        let (du, dv) = (u - mu, v - mv);
+        cuu += du * du;
+        cuv += du * dv;
+        cvv += dv * dv;
+    }
+    if cuu + cvv <= 0.0 {
+        return Err(PgError::degenerate("fit_lying_cylinder", "footprint has no extent"));
+    }
+    // Major eigenvector of the 2x2 covariance, in closed form.
+    let angle = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
+    Ok(crate::linalg::canonical_sign(f.u * angle.cos() + f.v * angle.sin()))
 }
 
 /// The plane-aligned minimum-area box, scored like the other primitives.

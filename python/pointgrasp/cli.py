@@ -1,0 +1,162 @@
+"""The ``pointgrasp`` command line.
+
+Subcommands: ``detect`` (frames → grasp JSONL), ``eval`` (JSONL vs synthetic
+ground truth), ``synth`` (synthetic datasets), ``glove-sim`` (a simulated
+glove on a pty), ``run`` (camera → intent → glove), ``demo`` (what
+``make demo`` runs). Each subcommand's module registers its own parser via
+``add_parser(subparsers)``; this file only assembles them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def _progress(console):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not console.is_terminal,
+    )
+
+
+# ---- detect -----------------------------------------------------------------
+
+
+def _add_detect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("detect", help="detect objects and grasp points in RGB-D frames")
+    p.add_argument("dataset", type=Path, help="Open3D-layout folder, TUM folder, or one depth PNG")
+    p.add_argument("--out", type=Path, required=True, help="JSONL output, one line per frame")
+    p.add_argument("--config", type=Path, help="TOML pipeline config (see docs/config.md)")
+    p.add_argument("--intrinsics", type=Path, help="Open3D camera_intrinsic.json (overrides the dataset's)")
+    p.add_argument("--overlays", type=Path, help="write one overlay PNG per frame here")
+    p.add_argument("--gravity", action=argparse.BooleanOptionalAction, default=True,
+                   help="use per-frame gravity from the dataset (groundtruth.json or gravity.jsonl) when present")
+    p.add_argument("--no-timings", action="store_true", help="omit timings (byte-identical output across runs)")
+    p.set_defaults(func=_run_detect)
+
+
+def _dataset_gravity(root: Path) -> dict[str, list[float]]:
+    """Per-frame camera-frame gravity, from a synthetic dataset's ground truth
+    or a recorded ``gravity.jsonl`` ({"frame": stem, "gravity": [x, y, z]})."""
+    out: dict[str, list[float]] = {}
+    gl = root / "gravity.jsonl"
+    if gl.is_file():
+        for line in gl.read_text().splitlines():
+            if line.strip():
+                d = json.loads(line)
+                out[str(d["frame"])] = d["gravity"]
+        return out
+    gt = root / "groundtruth.json"
+    if gt.is_file():
+        try:
+            data = json.loads(gt.read_text())
+            for fr in data.get("frames", []):
+                g = fr.get("gravity_down") or fr.get("gravity")
+                if g is not None:
+                    out[str(fr.get("stem", fr.get("frame")))] = g
+        except (ValueError, KeyError, TypeError):
+            return {}
+    return out
+
+
+def _run_detect(args: argparse.Namespace) -> int:
+    from pointgrasp.config import ConfigError, PipelineConfig
+    from pointgrasp.io import DatasetError, Intrinsics, open_dataset
+    from pointgrasp.overlay import draw_overlay
+    from pointgrasp.pipeline import Pipeline
+
+    console = _console()
+    try:
+        config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
+        intr = Intrinsics.from_open3d_json(args.intrinsics) if args.intrinsics else None
+        ds = open_dataset(args.dataset, intr)
+    except (ConfigError, DatasetError) as e:
+        console.print(f"[red]error:[/] {e}")
+        return 2
+    gravity = _dataset_gravity(ds.root) if args.gravity else {}
+    pipeline = Pipeline(config)
+    if args.overlays:
+        args.overlays.mkdir(parents=True, exist_ok=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    failed: list[str] = []
+    n_ok = 0
+    tmp = args.out.with_name(args.out.name + ".part")
+    with tmp.open("w") as out, _progress(console) as progress:
+        task = progress.add_task("detect", total=len(ds))
+        for i, stem in enumerate(ds.stems):
+            progress.advance(task)
+            try:
+                frame = ds.read(i)
+                result = pipeline.process(
+                    frame.depth,
+                    frame.intrinsics,
+                    frame.color,
+                    gravity.get(stem),
+                    frame=stem,
+                    depth_scale=frame.depth_scale,
+                    timestamp_s=frame.timestamp_s,
+                )
+            except (DatasetError, ValueError) as e:
+                failed.append(stem)
+                console.print(f"[yellow]skipped frame {stem}:[/] {e}")
+                continue
+            out.write(result.to_jsonl(timings=not args.no_timings) + "\n")
+            n_ok += 1
+            if args.overlays:
+                img = draw_overlay(result, frame.intrinsics, color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale)
+                img.save(args.overlays / f"{stem}.png")
+    tmp.replace(args.out)
+    console.print(f"{n_ok} frames written to {args.out}" + (f", {len(failed)} skipped: {', '.join(failed[:10])}" if failed else ""))
+    return 0 if n_ok > 0 or len(ds) == 0 else 1
+
+
+# ---- assembly -----------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from pointgrasp import __version__
+
+    parser = argparse.ArgumentParser(prog="pointgrasp", description="Point-cloud grasping for soft robotic gloves")
+    parser.add_argument("--version", action="version", version=f"pointgrasp {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_detect(sub)
+    from pointgrasp import evaluate
+
+    evaluate.add_parser(sub)
+    for module in ("pointgrasp.synth.cli", "pointgrasp.glove.cli", "pointgrasp.run"):
+        import importlib
+
+        importlib.import_module(module).add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""End-to-end tests of the simple-geometry pipeline on exact analytic scenes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from analytic import Camera, Shape, d435_noise, render
+
+from pointgrasp.config import ConfigError, PipelineConfig
+from pointgrasp.io import DatasetError, Intrinsics, open_dataset, write_depth_png
+from pointgrasp.pipeline import Pipeline
+
+INTR = Intrinsics.d435()
+
+
+def _match(result, shapes, cam):
+    """Pair each shape with the detection nearest to it (world xy)."""
+    r = cam.world_from_camera
+    pairs = []
+    for s in shapes:
+        best = None
+        for o in result.objects:
+            c = r[:3, :3] @ o.grasp_center + r[:3, 3]
+            d = math.hypot(c[0] - s.center[0], c[1] - s.center[1])
+            if best is None or d < best[0]:
+                best = (d, o)
+        assert best is not None and best[0] < 0.03, f"{s.kind} at {s.center} not detected"
+        o = best[1]
+        true = s.width_across(r[:3, :3] @ o.axis, r[:3, :3] @ o.grasp_center + r[:3, 3])
+        pairs.append((s, o, true))
+    return pairs
+
+
+SCENE = [
+    Shape("sphere", (0.0, 0.0), (0.035,)),
+    Shape("box", (0.13, 0.02), (0.05, 0.09, 0.07), 30),
+    Shape("upright", (-0.13, 0.03), (0.03, 0.1)),
+    Shape("lying", (0.0, 0.13), (0.01, 0.12), 20),
+]
+
+
+@pytest.mark.parametrize("distance_m,elevation_deg", [(0.35, 40), (0.45, 55), (0.5, 30)])
+def test_widths_exact_without_noise(distance_m, elevation_deg):
+    cam = Camera.look_at((0, 0.03, 0.03), distance_m, elevation_deg)
+    result = Pipeline().process(render(SCENE, cam, INTR), INTR)
+    assert result.plane is not None
+    assert len(result.objects) == len(SCENE)
+    expected_shape = {"sphere": "sphere", "box": "box", "upright": "cylinder", "lying": "cylinder"}
+    for s, o, true in _match(result, SCENE, cam):
+        assert abs(o.width - true) < 1e-3, (s.kind, o.shape, o.width, true)
+        assert o.shape == expected_shape[s.kind]
+        assert abs(o.axis @ result.plane[:3]) < 0.02, "grasp axis must be parallel to the table"
+        assert not o.truncated
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_widths_with_d435_noise(seed):
+    rng = np.random.default_rng(seed)
+    distance_m = 0.3 + 0.1 * seed
+    cam = Camera.look_at((0, 0.03, 0.03), distance_m, 35 + 10 * seed)
+    depth = d435_noise(render(SCENE, cam, INTR), INTR, rng)
+    result = Pipeline().process(depth, INTR)
+    for s, o, true in _match(result, SCENE, cam):
+        assert abs(o.width - true) < 3e-3, (s.kind, o.shape, o.width, true)
+
+
+def test_plane_normal_faces_camera_and_matches_truth():
+    cam = Camera.look_at((0, 0, 0), 0.4, 50)
+    result = Pipeline().process(render(SCENE[:1], cam, INTR), INTR)
+    truth = cam.table_plane()
+    assert result.plane[3] > 0
+    assert np.degrees(np.arccos(min(1.0, abs(result.plane[:3] @ truth[:3])))) < 0.5
+    assert abs(result.plane[3] - truth[3]) < 2e-3
+
+
+def test_gravity_rejects_a_dominant_wall():
+    """Without the prior a big wall wins; with gravity the table is found."""
+    cam = Camera.look_at((0, 0, 0), 0.45, 45)
+    depth = render(SCENE[:2], cam, INTR, table_half_m=0.12)
+    # A wall: everything beyond 0.55 m becomes a fronto-parallel plane at 0.55 m.
+    wall = depth.copy()
+    wall[(wall == 0) | (wall > 0.55)] = 0.55
+    down_world = np.array([0.0, 0.0, -1.0])
+    gravity_cam = np.linalg.inv(cam.world_from_camera)[:3, :3] @ down_world
+    result = Pipeline().process(wall, INTR, gravity=gravity_cam)
+    truth = cam.table_plane()
+    assert result.plane is not None
+    assert abs(result.plane[:3] @ truth[:3]) > 0.99
+
+
+def test_deterministic_jsonl():
+    cam = Camera.look_at((0, 0.03, 0.03), 0.4, 45)
+    depth = d435_noise(render(SCENE, cam, INTR), INTR, np.random.default_rng(7))
+    a = Pipeline().process(depth, INTR, frame="f").to_jsonl(timings=False)
+    b = Pipeline().process(depth.copy(), INTR, frame="f").to_jsonl(timings=False)
+    assert a == b
+
+
+def test_object_cut_by_the_border_is_flagged():
+    cam = Camera.look_at((0.12, 0.0, 0.03), 0.3, 45)  # the sphere at x=0 leaves the image
+    shapes = [Shape("sphere", (-0.13, 0.0), (0.035,)), Shape("box", (0.12, 0.0), (0.04, 0.04, 0.04))]
+    result = Pipeline().process(render(shapes, cam, INTR), INTR)
+    flags = {round(float(o.width), 2): o.truncated for o in result.objects}
+    assert any(flags.values()), flags
+    assert not all(flags.values()), flags
+
+
+# ---- degraded input ---------------------------------------------------------------
+
+
+def test_all_zero_frame_gives_empty_result():
+    r = Pipeline().process(np.zeros((INTR.height, INTR.width), np.uint16), INTR)
+    assert r.plane is None and r.objects == []
+
+
+def test_no_table_gives_null_plane():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.3, 1.0, (INTR.height, INTR.width)).astype(np.float32)  # a cloud of noise
+    r = Pipeline().process(depth, INTR)
+    assert r.plane is None and r.objects == []
+
+
+def test_empty_table_gives_plane_and_no_objects():
+    cam = Camera.look_at((0, 0, 0), 0.4, 50)
+    depth = d435_noise(render([], cam, INTR), INTR, np.random.default_rng(1))
+    r = Pipeline().process(depth, INTR)
+    assert r.plane is not None
+    assert r.objects == []
+
+
+def test_holes_nan_and_border_band():
+    cam = Camera.look_at((0, 0.03, 0.03), 0.4, 45)
+    depth = render(SCENE, cam, INTR)
+    rng = np.random.default_rng(3)
+    holes = rng.random(depth.shape) < 0.2
+    depth[holes] = np.nan
+    depth[:20] = 5.0  # garbage in the border band / beyond range
+    r = Pipeline().process(depth, INTR)
+    assert r.plane is not None
+    assert len(r.objects) == len(SCENE)
+
+
+def test_intrinsics_that_do_not_match_the_image():
+    with pytest.raises(DatasetError, match="intrinsics"):
+        Pipeline().process(np.zeros((100, 100), np.uint16), INTR)
+    with pytest.raises(ValueError, match="2-D"):
+        Pipeline().process(np.zeros((10, 10, 3), np.uint16), INTR)
+
+
+def test_corrupt_png_is_a_clear_error(tmp_path):
+    (tmp_path / "depth").mkdir()
+    (tmp_path / "depth" / "000000.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    write_depth_png(tmp_path / "depth" / "000001.png", np.zeros((INTR.height, INTR.width), np.uint16))
+    INTR.to_open3d_json(tmp_path / "camera_intrinsic.json")
+    ds = open_dataset(tmp_path)
+    with pytest.raises(DatasetError, match="000000.png"):
+        ds.read(0)
+    assert ds.read(1).depth.shape == (INTR.height, INTR.width)
+
+
+def test_config_rejects_typos_and_bad_values(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[plane]\ndistance_treshold_m = 0.01\n")
+    with pytest.raises(ConfigError, match="distance_treshold_m"):
+        PipelineConfig.from_toml(f)
+    f.write_text("[cluster]\neps_m = -1\n")
+    with pytest.raises(ConfigError, match="eps_m"):
+        PipelineConfig.from_toml(f)
+    f.write_text("[plane]\ndistance_threshold_m = 0.012\n[cluster]\nmin_points = 8\n")
+    c = PipelineConfig.from_toml(f)
+    assert c.plane.distance_threshold_m == 0.012 and c.cluster.min_points == 8
