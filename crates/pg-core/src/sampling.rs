@@ -1,0 +1,1 @@
+//! Farthest-point sampling and ball-query grouping for the handle segmenter (issue 6).
