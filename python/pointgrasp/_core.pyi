@@ -25,6 +25,7 @@ __all__ = [
     "plane_aligned_box",
     "plane_coordinates",
     "plane_hull",
+    "points_near",
     "prism_crop",
     "segment_plane",
     "set_num_threads",
@@ -103,3 +104,4 @@ def fit_primitives(
     iterations: int = 200,
     threshold: float = 0.002,
 ) -> list[dict[str, object]]: ...
+def points_near(reference: _F32 | _F64, queries: _F32 | _F64, radius: float) -> _U32: ...

@@ -31,6 +31,7 @@ pub mod pca;
 pub mod plane;
 pub mod prism;
 pub mod render;
+pub mod sampling;
 pub mod select;
 pub mod voxel;
 

@@ -9,6 +9,7 @@
 mod arrays;
 mod errors;
 mod render;
+mod sampling;
 
 use arrays::{mat3_out, points_out, polygon, rows_out, vector};
 use errors::{invalid, to_py};
@@ -387,10 +388,27 @@ fn fit_primitives<'py>(
     Ok(out)
 }
 
+/// Indices (ascending) of `queries` (M, 3) within `radius` of any point of
+/// `reference` (K, 3).
+#[pyfunction]
+fn points_near<'py>(
+    py: Python<'py>,
+    reference: &Bound<'py, PyAny>,
+    queries: &Bound<'py, PyAny>,
+    radius: f64,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
+    let r = arrays::points(reference, "reference")?;
+    let q = arrays::points(queries, "queries")?;
+    let (r, q) = (r.as_slice("reference")?, q.as_slice("queries")?);
+    let idx = run(py, || pg_core::select::points_near(r, q, radius))?;
+    Ok(PyArray1::from_vec(py, idx))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     render::register(m)?;
+    sampling::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
@@ -408,5 +426,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(pca_box, m)?)?;
     m.add_function(wrap_pyfunction!(plane_aligned_box, m)?)?;
     m.add_function(wrap_pyfunction!(fit_primitives, m)?)?;
+    m.add_function(wrap_pyfunction!(points_near, m)?)?;
     Ok(())
 }
