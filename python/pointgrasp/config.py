@@ -59,6 +59,8 @@ class PlaneConfig:
     #: Fewer inlier voxels than this (or fraction below min_inlier_fraction): no table.
     min_inliers: int = 400
     min_inlier_fraction: float = 0.1
+    #: The table hull is computed from every hull_stride-th inlier.
+    hull_stride: int = 4
 
 
 @dataclass
@@ -83,7 +85,7 @@ class ClusterConfig:
 class OutlierConfig:
     #: Statistical outlier removal on each object's fitting points (flying
     #: pixels at silhouettes); 0 neighbours disables it.
-    nb_neighbors: int = 8
+    nb_neighbors: int = 0
     std_ratio: float = 2.5
 
 

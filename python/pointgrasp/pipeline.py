@@ -42,7 +42,7 @@ __all__ = ["ObjectCloud", "PartSegmenter", "Pipeline", "handle_grasp"]
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 #: Fitting more points than this adds time, not accuracy (noise already averages out).
-MAX_FIT_POINTS = 1200
+MAX_FIT_POINTS = 1000
 #: D435 axial noise model (facts.md): sigma(z) = z^2 * s / (fx * B).
 D435_SUBPIXEL_PX = 0.08
 D435_BASELINE_M = 0.05
@@ -226,7 +226,9 @@ class Pipeline:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
         try:
-            polygon, _, _ = g.plane_hull(pts, plane, inliers)
+            # Every hull_stride-th inlier: the hull moves by at most a few pixels'
+            # spacing at the table's rim, and its sort is that many times shorter.
+            polygon, _, _ = g.plane_hull(pts, plane, inliers[:: cfg.plane.hull_stride])
         except DegenerateInputError:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty

@@ -292,10 +292,23 @@ pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions
     let across = f.n.cross(&axis);
     // Cross-section coordinates: (along `across`, height above the plane).
     let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
-    let sec: Vec<Vector2<f64>> = all.iter().map(|p| Vector2::new((p - f.origin).dot(&across), f.height(&[p.x as f32, p.y as f32, p.z as f32]))).collect();
-    let (c, r) = ransac_circle(&sec, opts).ok_or_else(|| PgError::not_found("fit_lying_cylinder", "no circle"))?;
     let t: Vec<f64> = all.iter().map(|p| (p - f.origin).dot(&axis)).collect();
     let (t0, t1) = t.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    // End-cap points project inside the cross-section circle and would pull
+    // it inward: fit the curved wall only, unless too little of it is left.
+    let cap_band = (3.0 * opts.threshold).max(0.05 * (t1 - t0));
+    let section = |keep: &dyn Fn(f64) -> bool| -> Vec<Vector2<f64>> {
+        all.iter()
+            .zip(&t)
+            .filter(|(_, &ti)| keep(ti))
+            .map(|(p, _)| Vector2::new((p - f.origin).dot(&across), (p - f.origin).dot(&f.n)))
+            .collect()
+    };
+    let mut sec = section(&|ti| ti > t0 + cap_band && ti < t1 - cap_band);
+    if sec.len() < 20 {
+        sec = section(&|_| true);
+    }
+    let (c, r) = ransac_circle(&sec, opts).ok_or_else(|| PgError::not_found("fit_lying_cylinder", "no circle"))?;
     let centre = f.origin + across * c.x + f.n * c.y + axis * ((t0 + t1) * 0.5);
     let prim = Primitive::Cylinder { center: v3(&centre), axis: v3(&axis), radius: r, length: t1 - t0, upright: false };
     Ok(score(prim, &all, opts.threshold))
