@@ -1,0 +1,349 @@
+"""``pointgrasp eval``: detections (JSONL) against synthetic ground truth.
+
+Matching: a detection belongs to the ground-truth instance seen at its centroid's
+pixel (majority of the label image in a 7x7 window; labels are ``instance * 4 +
+part``), falling back to the nearest footprint centre within 4 cm.
+
+Metrics (per object name and per camera-distance band, the layout of the paper's
+Fig. 6):
+
+- recall: matched / ground-truth objects with at least ``min_visible_px`` depth pixels
+  that are not cut by the image border; precision: matched / detections;
+- grasp-width error: predicted width minus the true width *along the predicted axis
+  through the predicted grasp centre* — the chord of the object's footprint (convex
+  hull of its vertical projection) on that line; for convex objects this is exactly the
+  object's extent there (for a banana it is the hull's) — RMSE, mean and std, in cm;
+- grasp-point distance to the true surface: horizontal distance of each grasp point to
+  the footprint boundary, cm;
+- axis angle to the table: asin |axis · n|, degrees.
+
+Handle objects additionally get the width error against the handle's own width
+(``handle.width_m``) when the detection is in handle mode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["Match", "add_parser", "chord_length", "evaluate"]
+
+DISTANCE_BANDS_M = [(0.0, 0.3), (0.3, 0.4), (0.4, 0.5), (0.5, 0.6), (0.6, 10.0)]
+
+
+def chord_length(polygon_xy: npt.ArrayLike, point_xy: npt.ArrayLike, direction_xy: npt.ArrayLike) -> float:
+    """Length of the intersection of the line ``point + t * direction`` with a convex
+    polygon (counter-clockwise or not); 0 if the line misses it."""
+    poly = np.asarray(polygon_xy, dtype=np.float64)
+    p = np.asarray(point_xy, dtype=np.float64)
+    d = np.asarray(direction_xy, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    if area < 0:
+        poly = poly[::-1]
+    t0, t1 = -np.inf, np.inf
+    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+        e = b - a
+        inward = np.array([-e[1], e[0]])  # left normal of a CCW edge
+        num = inward @ (p - a)  # >= 0 inside
+        den = inward @ d
+        if abs(den) < 1e-15:
+            if num < 0:
+                return 0.0
+            continue
+        t = -num / den
+        if den > 0:
+            t0 = max(t0, t)
+        else:
+            t1 = min(t1, t)
+    return float(max(0.0, t1 - t0))
+
+
+def _distance_to_polygon(poly: npt.NDArray[np.float64], p: npt.NDArray[np.float64]) -> float:
+    best = math.inf
+    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+        e = b - a
+        t = float(np.clip((p - a) @ e / max(e @ e, 1e-18), 0.0, 1.0))
+        best = min(best, float(np.linalg.norm(a + t * e - p)))
+    return best
+
+
+@dataclass
+class Match:
+    frame: str
+    name: str
+    category: str
+    distance_m: float
+    width_m: float
+    true_width_m: float
+    point_to_surface_m: float
+    axis_angle_deg: float
+    mode: str
+    shape: str
+    handle_width_error_m: float | None = None
+
+
+@dataclass
+class Report:
+    matches: list[Match] = field(default_factory=list)
+    gt_counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    found_counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    detections: int = 0
+    false_positives: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        rows: dict[str, Any] = {}
+        names = sorted(set(self.gt_counts) | {m.name for m in self.matches})
+        for key in [*names, "ALL"]:
+            ms = [m for m in self.matches if key in ("ALL", m.name)]
+            gt = sum(self.gt_counts.values()) if key == "ALL" else self.gt_counts.get(key, 0)
+            found = sum(self.found_counts.values()) if key == "ALL" else self.found_counts.get(key, 0)
+            rows[key] = _stats(ms) | {"recall": found / gt if gt else None, "n_gt": gt}
+        bands = {}
+        for lo, hi in DISTANCE_BANDS_M:
+            ms = [m for m in self.matches if lo <= m.distance_m < hi]
+            if ms:
+                bands[f"{lo:.1f}-{hi:.1f} m" if hi < 10 else f">{lo:.1f} m"] = _stats(ms)
+        precision = (self.detections - self.false_positives) / self.detections if self.detections else None
+        return {"per_object": rows, "per_distance": bands, "precision": precision, "detections": self.detections}
+
+
+def _stats(ms: list[Match]) -> dict[str, Any]:
+    if not ms:
+        return {"n": 0}
+    err = np.array([m.width_m - m.true_width_m for m in ms])
+    out: dict[str, Any] = {
+        "n": len(ms),
+        "width_rmse_cm": float(np.sqrt(np.mean(err**2)) * 100),
+        "width_mean_cm": float(err.mean() * 100),
+        "width_std_cm": float(err.std() * 100),
+        "point_to_surface_cm": float(np.mean([m.point_to_surface_m for m in ms]) * 100),
+        "axis_angle_deg": float(np.mean([m.axis_angle_deg for m in ms])),
+        "true_width_cm": float(np.mean([m.true_width_m for m in ms]) * 100),
+    }
+    he = [m.handle_width_error_m for m in ms if m.handle_width_error_m is not None]
+    if he:
+        out["handle_width_rmse_cm"] = float(np.sqrt(np.mean(np.square(he))) * 100)
+        out["handle_mode_rate"] = float(np.mean([m.mode == "handle" for m in ms]))
+    return out
+
+
+def _load_gt(root: Path) -> dict[str, Any]:
+    path = root / "groundtruth.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{root}: no groundtruth.json (made by `pointgrasp synth`)")
+    return json.loads(path.read_text())
+
+
+def evaluate(dataset: Path, results: Path, *, min_visible_px: int = 300) -> Report:
+    """Score ``results`` (detect JSONL) against ``dataset``'s ground truth."""
+    from pointgrasp.io import Intrinsics, read_depth_png
+
+    gt = _load_gt(dataset)
+    intr = Intrinsics.from_open3d_json(dataset / "camera_intrinsic.json")
+    scene = gt["scene"]
+    static = {o["instance_id"]: o for o in scene["objects"]}
+    frames = {f["stem"]: f for f in gt["frames"]}
+    report = Report()
+    border = 10
+    for line in results.read_text().splitlines():
+        if not line.strip():
+            continue
+        det = json.loads(line)
+        fr = frames.get(det["frame"])
+        if fr is None:
+            continue
+        labels = read_depth_png(dataset / "labels" / f"{det['frame']}.png")
+        inst_img = labels // 4
+        wfc = np.asarray(fr["world_from_camera"], dtype=np.float64)
+        cam_pos = wfc[:3, 3]
+        eligible = set()
+        for o in fr["objects"]:
+            iid = o["instance_id"]
+            ys, xs = np.nonzero(inst_img == iid)
+            cut = len(xs) > 0 and (xs.min() < border or ys.min() < border or xs.max() >= intr.width - border or ys.max() >= intr.height - border)
+            if o.get("depth_px", o.get("visible_px", 0)) >= min_visible_px and not cut:
+                eligible.add(iid)
+                report.gt_counts[static[iid]["name"]] += 1
+        matched: set[int] = set()
+        for obj in det["objects"]:
+            report.detections += 1
+            iid = _match(obj, inst_img, intr, fr, wfc)
+            if iid is None or iid in matched:
+                report.false_positives += 1
+                continue
+            matched.add(iid)
+            if iid not in eligible:
+                continue
+            report.found_counts[static[iid]["name"]] += 1
+            report.matches.append(_score(obj, static[iid], wfc, cam_pos))
+    return report
+
+
+def _match(obj: dict[str, Any], inst_img: npt.NDArray[np.uint16], intr: Any, fr: dict[str, Any], wfc: npt.NDArray[np.float64]) -> int | None:
+    c = np.asarray(obj["centroid"], dtype=np.float64)
+    if c[2] > 1e-6:
+        u = int(round(c[0] / c[2] * intr.fx + intr.cx))
+        v = int(round(c[1] / c[2] * intr.fy + intr.cy))
+        win = inst_img[max(v - 3, 0) : v + 4, max(u - 3, 0) : u + 4].ravel()
+        win = win[win > 0]
+        if len(win):
+            vals, counts = np.unique(win, return_counts=True)
+            return int(vals[np.argmax(counts)])
+    # Fallback: nearest footprint centre (camera frame) within 4 cm of the grasp centre.
+    g = np.mean(np.asarray(obj["grasp_points"], dtype=np.float64), axis=0)
+    best = None
+    for o in fr["objects"]:
+        d = float(np.linalg.norm(np.asarray(o["footprint"]["centre_m"]) - g))
+        if d < 0.04 + 0.5 * float(np.max(o["footprint"]["extent_m"])) and (best is None or d < best[0]):
+            best = (d, o["instance_id"])
+    return best[1] if best else None
+
+
+def _score(obj: dict[str, Any], static: dict[str, Any], wfc: npt.NDArray[np.float64], cam_pos: npt.NDArray[np.float64]) -> Match:
+    r, t = wfc[:3, :3], wfc[:3, 3]
+    gp_w = np.asarray(obj["grasp_points"], dtype=np.float64) @ r.T + t
+    axis_w = r @ np.asarray(obj["axis"], dtype=np.float64)
+    centre_w = gp_w.mean(axis=0)
+    poly = np.asarray(static["footprint_hull_world"], dtype=np.float64)
+    true_w = chord_length(poly, centre_w[:2], axis_w[:2]) if np.linalg.norm(axis_w[:2]) > 1e-9 else 0.0
+    surf = float(np.mean([_distance_to_polygon(poly, p[:2]) for p in gp_w]))
+    angle = math.degrees(math.asin(min(1.0, abs(float(axis_w[2])) / max(float(np.linalg.norm(axis_w)), 1e-12))))
+    handle_err = None
+    if static.get("handle_world") is not None and obj["mode"] == "handle":
+        handle_err = float(obj["width"]) - float(static["handle_world"]["width_m"])
+    fp_centre = np.asarray(static["footprint_world"]["centre_m"], dtype=np.float64)
+    return Match(
+        frame=str(obj.get("frame", "")),
+        name=str(static["name"]),
+        category=str(static["category"]),
+        distance_m=float(np.linalg.norm(fp_centre - cam_pos)),
+        width_m=float(obj["width"]),
+        true_width_m=true_w,
+        point_to_surface_m=surf,
+        axis_angle_deg=angle,
+        mode=str(obj["mode"]),
+        shape=str(obj["shape"]),
+        handle_width_error_m=handle_err,
+    )
+
+
+def merge(reports: list[Report]) -> Report:
+    out = Report()
+    for r in reports:
+        out.matches += r.matches
+        for k, v in r.gt_counts.items():
+            out.gt_counts[k] += v
+        for k, v in r.found_counts.items():
+            out.found_counts[k] += v
+        out.detections += r.detections
+        out.false_positives += r.false_positives
+    return out
+
+
+def print_report(summary: dict[str, Any], console: Any) -> None:
+    from rich.table import Table
+
+    def fmt(v: Any, nd: int = 2) -> str:
+        return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
+
+    t = Table(title="per object")
+    for col in ("object", "n", "recall", "RMSE cm", "mean cm", "std cm", "pt→surf cm", "axis°", "true cm"):
+        t.add_column(col, justify="right" if col != "object" else "left")
+    for name, s in summary["per_object"].items():
+        t.add_row(name, fmt(s.get("n")), fmt(s.get("recall"), 3), fmt(s.get("width_rmse_cm")), fmt(s.get("width_mean_cm")),
+                  fmt(s.get("width_std_cm")), fmt(s.get("point_to_surface_cm")), fmt(s.get("axis_angle_deg"), 1), fmt(s.get("true_width_cm")))
+    console.print(t)
+    t = Table(title="per distance")
+    for col in ("distance", "n", "RMSE cm", "mean cm", "std cm"):
+        t.add_column(col)
+    for band, s in summary["per_distance"].items():
+        t.add_row(band, fmt(s["n"]), fmt(s["width_rmse_cm"]), fmt(s["width_mean_cm"]), fmt(s["width_std_cm"]))
+    console.print(t)
+    console.print(f"precision {fmt(summary['precision'], 3)} over {summary['detections']} detections")
+
+
+def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    with (out / "matches.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "name", "category", "distance_m", "width_m", "true_width_m", "error_m", "point_to_surface_m", "axis_angle_deg", "mode", "shape"])
+        for m in report.matches:
+            w.writerow([m.frame, m.name, m.category, f"{m.distance_m:.4f}", f"{m.width_m:.5f}", f"{m.true_width_m:.5f}",
+                        f"{m.width_m - m.true_width_m:.5f}", f"{m.point_to_surface_m:.5f}", f"{m.axis_angle_deg:.2f}", m.mode, m.shape])
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    names = [k for k in summary["per_object"] if k != "ALL" and summary["per_object"][k].get("n")]
+    fig, ax = plt.subplots(figsize=(max(6, len(names) * 0.8), 4))
+    rmse = [summary["per_object"][n]["width_rmse_cm"] for n in names]
+    std = [summary["per_object"][n]["width_std_cm"] for n in names]
+    ax.bar(names, rmse, yerr=std, capsize=4, color="#4c72b0")
+    ax.set_ylabel("grasp-width RMSE (cm)")
+    ax.set_title("Grasp-width error per object (Fig. 6 layout)")
+    ax.tick_params(axis="x", rotation=45)
+    fig.tight_layout()
+    fig.savefig(out / "rmse_per_object.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.scatter([m.distance_m for m in report.matches], [(m.width_m - m.true_width_m) * 100 for m in report.matches], s=8)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("camera distance (m)")
+    ax.set_ylabel("width error (cm)")
+    fig.tight_layout()
+    fig.savefig(out / "error_vs_distance.png", dpi=120)
+    plt.close(fig)
+
+
+def _datasets(root: Path) -> list[Path]:
+    if (root / "groundtruth.json").is_file():
+        return [root]
+    return sorted(p for p in root.iterdir() if (p / "groundtruth.json").is_file())
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    console = Console()
+    roots = _datasets(args.dataset)
+    if not roots:
+        console.print(f"[red]error:[/] {args.dataset}: no groundtruth.json (made by `pointgrasp synth`)")
+        return 2
+    results = args.results
+    reports = []
+    for root in roots:
+        res = results if results.is_file() else results / f"{root.name}.jsonl"
+        if not res.is_file():
+            console.print(f"[red]error:[/] no results file {res}")
+            return 2
+        reports.append(evaluate(root, res, min_visible_px=args.min_visible_px))
+    report = merge(reports)
+    summary = report.summary()
+    print_report(summary, console)
+    if args.report:
+        write_report(report, summary, args.report)
+        console.print(f"report written to {args.report}")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="score detect results against synthetic ground truth")
+    p.add_argument("dataset", type=Path, help="a `pointgrasp synth` scene folder (or a folder of them)")
+    p.add_argument("--results", type=Path, required=True, help="detect JSONL (or a folder of <scene>.jsonl)")
+    p.add_argument("--report", type=Path, help="write summary.json, matches.csv and plots here")
+    p.add_argument("--min-visible-px", type=int, default=300)
+    p.set_defaults(func=_run)

@@ -1,0 +1,415 @@
+"""The live loop: camera frames → pipeline → intent → glove, and the demo.
+
+``pointgrasp run --source SPEC --glove PORT|URL|sim`` reads frames from a
+RealSense, a recording or a dataset folder (:mod:`pointgrasp.sources`), runs
+:class:`~pointgrasp.pipeline.Pipeline` on each, feeds the detections to
+:class:`~pointgrasp.intent.IntentDetector`, and sends GRASP / RELEASE to the glove
+(:class:`~pointgrasp.glove.driver.Glove`). Every decision and glove fault is one line
+of the event log (JSONL); exactly one ``"event": "grasp"`` line is written per
+closure command sent. The glove always ends in STOP (context manager), also on
+Ctrl-C and on errors.
+
+Safety rules enforced here (the intent detector enforces the rest):
+- a GRASP is only sent while the glove reports an armed state and no fault;
+- a glove fault or disconnect during a hold is logged, never "fixed" by re-sending;
+- keys (when stdin is a terminal): ``r`` release, ``s`` STOP (latched), ``q`` quit.
+
+Latency: the GRASP frame is written in the same iteration that processes the frame
+completing the dwell; ``latency_ms`` in the grasp line is from that frame's arrival to
+the command's bytes being written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import select
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+__all__ = ["LoopStats", "add_parser", "run_loop"]
+
+
+@dataclass
+class LoopStats:
+    frames: int = 0
+    grasps: int = 0
+    releases: int = 0
+    faults: int = 0
+    frame_ms: list[float] = field(default_factory=list)
+    grasp_latency_ms: list[float] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        total_s = sum(self.frame_ms) / 1e3
+        return self.frames / total_s if total_s > 0 else 0.0
+
+
+class _Keys:
+    """Single-key commands from a terminal, without blocking the loop."""
+
+    def __init__(self) -> None:
+        self.enabled = sys.stdin is not None and sys.stdin.isatty()
+        self._old: Any = None
+        if self.enabled:
+            import termios
+            import tty
+
+            fd = sys.stdin.fileno()
+            self._old = termios.tcgetattr(fd)
+            tty.setcbreak(fd)
+
+    def poll(self) -> str | None:
+        if not self.enabled:
+            return None
+        r, _, _ = select.select([sys.stdin], [], [], 0)
+        return sys.stdin.read(1) if r else None
+
+    def close(self) -> None:
+        if self.enabled and self._old is not None:
+            import termios
+
+            termios.tcsetattr(sys.stdin.fileno(), termios.TCSADRAIN, self._old)
+
+
+class _EventLog:
+    def __init__(self, path: Path | None, stats: LoopStats, echo: TextIO | None) -> None:
+        self._f = path.open("w") if path else None
+        self._stats = stats
+        self._echo = echo
+
+    def write(self, line: dict[str, Any]) -> None:
+        self._stats.events.append(line)
+        text = json.dumps(line, separators=(",", ":"), allow_nan=False)
+        if self._f:
+            self._f.write(text + "\n")
+            self._f.flush()  # an event log must survive a crash of the loop
+        if self._echo:
+            print(text, file=self._echo, flush=True)
+
+    def close(self) -> None:
+        if self._f:
+            self._f.close()
+
+
+def run_loop(
+    source: Iterable[Any],
+    glove: Any | None,
+    *,
+    pipeline: Any,
+    intent: Any,
+    log_path: Path | None = None,
+    echo: TextIO | None = None,
+    max_frames: int | None = None,
+    status: bool = False,
+    rerun_path: Path | None = None,
+    on_result: Any = None,
+) -> LoopStats:
+    """Run the loop until the source ends, ``max_frames`` or the ``q`` key.
+
+    ``glove`` is a connected, armed :class:`~pointgrasp.glove.driver.Glove` or None
+    (dry run: decisions are logged, nothing is sent).
+    """
+    from pointgrasp.glove.protocol import ARMED_STATES, Fault
+
+    stats = LoopStats()
+    log = _EventLog(log_path, stats, echo)
+    keys = _Keys()
+    viz = _Rerun(rerun_path) if rerun_path else None
+    last_t: float | None = None
+    try:
+        for frame in source:
+            arrived = time.perf_counter()
+            arrived_mono = time.monotonic()  # the glove driver's clock
+            t = frame.timestamp_s if frame.timestamp_s is not None else time.monotonic()
+            # Frames that did not come for too long: let the detector see the gap first.
+            if last_t is not None and t - last_t > intent.config.max_frame_gap_s:
+                for ev in intent.tick(t):
+                    log.write(ev.to_json())
+            last_t = t
+            result = pipeline.process(
+                frame.depth,
+                frame.intrinsics,
+                frame.color,
+                getattr(frame, "gravity", None),
+                frame=frame.stem,
+                depth_scale=frame.depth_scale,
+                timestamp_s=t,
+            )
+            events = intent.update(result, t, getattr(frame, "gravity", None))
+            for ev in events:
+                line = ev.to_json()
+                if ev.event == "grasp":
+                    line.update(_send_grasp(glove, ev, arrived_mono, ARMED_STATES, Fault))
+                    stats.grasps += 1
+                    if "latency_ms" in line:
+                        stats.grasp_latency_ms.append(line["latency_ms"])
+                elif ev.event == "release":
+                    line.update(_send(glove, "release"))
+                    stats.releases += 1
+                log.write(line)
+            if glove is not None:
+                for gev in glove.pop_events():
+                    if gev.kind.value in ("fault_raised", "disconnected", "reconnect_failed", "stop_failed", "status_stale"):
+                        stats.faults += 1
+                        log.write({"t": t, "frame": frame.stem, "event": "fault", "track": None, "centroid": None,
+                                   "kind": gev.kind.value, "message": gev.message})
+                    elif gev.kind.value in ("reconnected", "state_changed", "fault_cleared"):
+                        log.write({"t": t, "frame": frame.stem, "event": "glove", "track": None, "centroid": None,
+                                   "kind": gev.kind.value, "message": gev.message})
+            if on_result is not None:
+                on_result(frame, result, events)
+            if viz is not None:
+                viz.log(frame, result, intent)
+            stats.frames += 1
+            stats.frame_ms.append((time.perf_counter() - arrived) * 1e3)
+            if status:
+                _status_line(stats, intent, glove)
+            key = keys.poll()
+            if key == "r":
+                for ev in intent.request_release(t):
+                    line = ev.to_json()
+                    line.update(_send(glove, "release"))
+                    stats.releases += 1
+                    log.write(line)
+            elif key == "s" and glove is not None:
+                log.write({"t": t, "frame": frame.stem, "event": "stop", "track": None, "centroid": None, **_send(glove, "stop")})
+            elif key == "q":
+                break
+            if max_frames is not None and stats.frames >= max_frames:
+                break
+    finally:
+        keys.close()
+        log.close()
+        if status:
+            print(file=sys.stderr)
+    return stats
+
+
+def _send(glove: Any | None, what: str) -> dict[str, Any]:
+    if glove is None:
+        return {"sent": False}
+    from pointgrasp.glove.protocol import GloveError
+
+    try:
+        rec = getattr(glove, what)()
+        return {"sent": True, "seq": rec.seq}
+    except GloveError as e:
+        return {"sent": False, "error": f"{type(e).__name__}: {e}"}
+
+
+def _send_grasp(glove: Any | None, ev: Any, arrived_s: float, armed_states: Any, fault_cls: Any) -> dict[str, Any]:
+    if glove is None:
+        return {"sent": False}
+    from pointgrasp.glove.protocol import GloveError
+
+    st = glove.status
+    if st is None or st.status.state not in armed_states or st.status.faults & ~fault_cls.BAD_FRAME_RATE:
+        state = st.status.state.name if st is not None else "unknown"
+        return {"sent": False, "error": f"glove not armed and fault-free (state {state})"}
+    targets = [ev.motor_targets["flexion"], ev.motor_targets["extension"]]
+    limits = [int(ev.current_limits_ma["flexion"]), int(ev.current_limits_ma["extension"])]
+    try:
+        rec = glove.grasp(targets, limits)
+    except GloveError as e:
+        return {"sent": False, "error": f"{type(e).__name__}: {e}"}
+    out: dict[str, Any] = {"sent": True, "seq": rec.seq}
+    if rec.written_s is not None:
+        out["latency_ms"] = round((rec.written_s - arrived_s) * 1e3, 3)
+    return out
+
+
+def _status_line(stats: LoopStats, intent: Any, glove: Any | None) -> None:
+    fps = 1e3 / (sum(stats.frame_ms[-30:]) / len(stats.frame_ms[-30:])) if stats.frame_ms else 0.0
+    tgt = intent.target
+    target = f"#{tgt.id} {float(tgt.centroid[2]):.2f}m" if tgt is not None else "-"
+    gstate = glove.status.status.state.name if glove is not None and glove.status is not None else "-"
+    msg = f"\r{fps:5.1f} fps  target {target:>12}  dwell {intent.dwell_progress * 100:3.0f}%  {intent.state.value:16} glove {gstate:10} grasps {stats.grasps}"
+    print(msg, end="", file=sys.stderr, flush=True)
+
+
+class _Rerun:
+    """Optional rerun logging (``pointgrasp[viz]``): points, plane, grasps, palm ray."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            import rerun as rr
+        except ImportError as e:
+            raise SystemExit("--rerun needs the viz extra: pip install 'pointgrasp[viz]'") from e
+        self.rr = rr
+        rr.init("pointgrasp", spawn=False)
+        rr.save(str(path))
+
+    def log(self, frame: Any, result: Any, intent: Any) -> None:
+        import numpy as np
+
+        rr = self.rr
+        rr.set_time("frame", sequence=int(frame.stem) if frame.stem.isdigit() else 0)
+        for o in result.objects:
+            rr.log(f"objects/{o.id}/grasp", rr.LineStrips3D([o.grasp_points]), rr.Points3D(o.grasp_points, radii=0.004))
+        d = np.asarray(intent.config.ray_direction, dtype=float)
+        rr.log("palm_ray", rr.Arrows3D(origins=[intent.config.ray_origin_m], vectors=[d * intent.config.reach_m]))
+        rr.log("dwell", rr.Scalars(intent.dwell_progress))
+
+
+# ---- CLI ----------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _open_glove(spec: str | None, console: Any) -> Iterator[Any]:
+    if spec is None or spec == "none":
+        yield None
+        return
+    from pointgrasp.glove.driver import Glove
+    from pointgrasp.glove.protocol import GloveState
+
+    sim_ctx: contextlib.AbstractContextManager[Any] = contextlib.nullcontext()
+    if spec == "sim":
+        from pointgrasp.glove.sim import PtySimulator
+
+        sim_ctx = PtySimulator()
+    with sim_ctx as sim:
+        port = sim.path if sim is not None else spec
+        with Glove(port) as glove:
+            st = glove.get_status().status
+            if st.state in (GloveState.STOPPED, GloveState.FAULT):
+                console.print(f"glove is {st.state.name} (faults {st.faults!r}); clearing before arming")
+                glove.clear_fault()
+            glove.arm()
+            yield glove
+
+
+def _intent_config(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from pointgrasp.intent import IntentConfig
+
+    return replace(IntentConfig(), dwell_s=args.dwell, reach_m=args.reach)
+
+
+def _run_cmd(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from pointgrasp.config import ConfigError, PipelineConfig
+    from pointgrasp.glove.protocol import GloveError
+    from pointgrasp.intent import IntentDetector
+    from pointgrasp.pipeline import Pipeline
+    from pointgrasp.sources import SourceError, open_source
+
+    console = Console(stderr=True)
+    try:
+        config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
+        source = open_source(args.source, realtime=args.realtime)
+    except (ConfigError, SourceError, ValueError) as e:
+        console.print(f"[red]error:[/] {e}")
+        return 2
+    try:
+        with source, _open_glove(args.glove, console) as glove:
+            stats = run_loop(
+                source,
+                glove,
+                pipeline=Pipeline(config),
+                intent=IntentDetector(_intent_config(args)),
+                log_path=args.log,
+                echo=sys.stdout if args.print_events else None,
+                max_frames=args.max_frames,
+                status=sys.stderr.isatty(),
+                rerun_path=args.rerun,
+            )
+    except GloveError as e:
+        console.print(f"[red]glove error:[/] {e}")
+        return 3
+    except KeyboardInterrupt:
+        console.print("interrupted: glove left in STOP")
+        return 0
+    console.print(f"{stats.frames} frames, {stats.fps:.1f} fps (processing), {stats.grasps} grasp(s), {stats.releases} release(s), {stats.faults} fault(s)")
+    return 0
+
+
+def _demo_cmd(args: argparse.Namespace) -> int:
+    """Generate an approach sequence, drive the simulated glove with it, show the result."""
+    from rich.console import Console
+
+    from pointgrasp.intent import IntentDetector
+    from pointgrasp.overlay import draw_overlay
+    from pointgrasp.pipeline import Pipeline
+    from pointgrasp.sources import open_source
+    from pointgrasp.synth.cli import generate_dataset
+
+    console = Console(stderr=True)
+    out = Path(args.out)
+    seq_dir = out / "approach"
+    console.print(f"[bold]1/3[/] rendering a synthetic approach sequence into {seq_dir}")
+    generate_dataset(seq_dir, scenes=1, seed=args.seed, objects="ycb" if _ycb_available() else "procedural", sequence="approach")
+    scene = seq_dir if (seq_dir / "depth").is_dir() else sorted(p for p in seq_dir.iterdir() if (p / "depth").is_dir())[0]
+    gt = json.loads((scene / "groundtruth.json").read_text())
+    console.print(f"target of the approach: [bold]{gt.get('target', {}).get('name', gt.get('target'))}[/]")
+    console.print("[bold]2/3[/] running pipeline → intent → simulated glove")
+    grasp_frame: dict[str, Any] = {}
+
+    def keep(frame: Any, result: Any, events: Any) -> None:
+        if any(e.event == "grasp" for e in events):
+            grasp_frame.update(frame=frame, result=result, target=intent.target)
+
+    intent = IntentDetector(_intent_config(args))
+    source = open_source(str(scene), realtime=False)
+    with source, _open_glove("sim", console) as glove:
+        stats = run_loop(source, glove, pipeline=Pipeline(), intent=intent, log_path=out / "events.jsonl",
+                         echo=sys.stdout, rerun_path=(out / "demo.rrd") if _rerun_available() else None, on_result=keep)
+        final = glove.get_status().status
+    console.print(f"[bold]3/3[/] {stats.frames} frames at {stats.fps:.0f} fps; {stats.grasps} grasp(s); glove {final.state.name}, "
+                  f"positions {[round(p, 2) for p in final.positions]}")
+    if grasp_frame:
+        f = grasp_frame["frame"]
+        tid = None
+        img = draw_overlay(grasp_frame["result"], f.intrinsics, color=f.color, depth=f.depth, target_id=tid)
+        img.save(out / "grasp_overlay.png")
+        console.print(f"overlay of the grasp frame: {out / 'grasp_overlay.png'}; events: {out / 'events.jsonl'}")
+    return 0 if stats.grasps == 1 else 1
+
+
+def _ycb_available() -> bool:
+    from pointgrasp.synth import ycb_dir
+
+    return ycb_dir().is_dir()
+
+
+def _rerun_available() -> bool:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="camera → intent → glove: the live loop")
+    p.add_argument("--source", required=True, help="realsense[:SERIAL] | FILE.bag | FILE.db3 | DATASET")
+    p.add_argument("--glove", default="sim", help="serial port, pyserial URL, 'sim' (simulated glove) or 'none' (dry run)")
+    p.add_argument("--dwell", type=float, default=3.0, help="seconds the target must hold before closing")
+    p.add_argument("--reach", type=float, default=0.30, help="metres along the palm ray")
+    p.add_argument("--config", type=Path, help="pipeline TOML config")
+    p.add_argument("--log", type=Path, help="event log (JSONL)")
+    p.add_argument("--rerun", type=Path, help="write a rerun .rrd recording (needs pointgrasp[viz])")
+    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
+                   help="play recordings at their frame rate (default: live sources only)")
+    p.add_argument("--max-frames", type=int)
+    p.add_argument("--print-events", action="store_true", help="echo events to stdout")
+    p.set_defaults(func=_run_cmd)
+    d = sub.add_parser("demo", help="synthetic approach → pipeline → intent → simulated glove")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--seed", type=int, default=3)
+    d.add_argument("--dwell", type=float, default=3.0)
+    d.add_argument("--reach", type=float, default=0.30)
+    d.set_defaults(func=_demo_cmd)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
