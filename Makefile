@@ -27,7 +27,7 @@ $(VENV)/.deps: pyproject.toml | system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "maturin>=1.7,<2" numpy "onnxruntime>=1.17" "pyserial>=3.5" "pillow>=10" "rich>=13" \
-		"open3d==0.20.0" "pytest>=8" "hypothesis>=6.100" "ruff>=0.5" "mypy>=1.10" "matplotlib>=3.7" "onnx>=1.15"
+		"open3d==0.20.0" "pyrealsense2>=2.55" "pytest>=8" "hypothesis>=6.100" "ruff>=0.5" "mypy>=1.10" "matplotlib>=3.7" "onnx>=1.15"
 	touch $@
 
 .PHONY: install

@@ -70,7 +70,8 @@ def _dataset_gravity(root: Path) -> dict[str, list[float]]:
         try:
             data = json.loads(gt.read_text())
             for fr in data.get("frames", []):
-                g = fr.get("gravity_down") or fr.get("gravity")
+                # docs/dataset.md: down_cam is the unit vector along gravity.
+                g = fr.get("down_cam") or fr.get("gravity_down") or fr.get("gravity")
                 if g is not None:
                     out[str(fr.get("stem", fr.get("frame")))] = g
         except (ValueError, KeyError, TypeError):

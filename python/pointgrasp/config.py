@@ -75,8 +75,11 @@ class PrismConfig:
 class ClusterConfig:
     eps_m: float = 0.012
     min_points: int = 6
-    #: Clusters with fewer full-resolution points are ignored.
-    min_object_points: int = 60
+    #: Clusters with fewer full-resolution points are ignored (a 2 cm marker
+    #: at 0.6 m still has ~1000).
+    min_object_points: int = 100
+    #: Footprints thinner than this are slivers (edge pixels, shadows), not objects.
+    min_object_extent_m: float = 0.005
     #: Larger footprints are furniture or clutter, not graspable objects.
     max_object_extent_m: float = 0.35
 

@@ -258,8 +258,9 @@ def open_dataset(path: str | os.PathLike[str], intrinsics: Intrinsics | None = N
         return Dataset(root.parent, [_FrameRef(root.stem, root, None, None)], intrinsics, 1000.0, "single")
     if not root.is_dir():
         raise DatasetError(f"{root}: no such file or folder")
-    if (root / "depth").is_dir():
-        return _open3d_layout(root, intrinsics)
+    # TUM folders also have a depth/ folder: depth.txt is what tells them apart.
     if (root / "depth.txt").is_file():
         return _tum_layout(root, intrinsics)
+    if (root / "depth").is_dir():
+        return _open3d_layout(root, intrinsics)
     raise DatasetError(f"{root}: not an Open3D-layout (depth/) or TUM (depth.txt) dataset")

@@ -278,6 +278,16 @@ class Pipeline:
         valid = labels >= 0
         if not valid.any():
             return []
+        # Coarse label image: every coarse sample's cluster (-1 none) and point, so
+        # most full-resolution pixels are assigned by an O(1) look-up of their
+        # nearest coarse sample; only the rest need a neighbour search.
+        hc, wc = (h_img + s - 1) // s, (w_img + s - 1) // s
+        coarse_label = np.full((hc, wc), -1, dtype=np.int32)
+        coarse_xyz = np.zeros((hc, wc, 3), dtype=np.float32)
+        cu, cv = coarse_pix % w_img // s, coarse_pix // w_img // s
+        coarse_label[cv, cu] = labels
+        coarse_xyz[cv, cu] = coarse_pts
+        eps2 = cfg.cluster.eps_m**2
         order = np.flatnonzero(valid)[np.argsort(labels[valid], kind="stable")]
         counts = np.bincount(labels[valid])
         clouds = []
@@ -304,11 +314,19 @@ class Pipeline:
                 continue
             height = roi_pts.astype(np.float64) @ n + d
             band = np.flatnonzero((height >= cfg.prism.min_height_m) & (height <= cfg.prism.max_height_m))
-            cand = np.ascontiguousarray(roi_pts[band])
-            near = band[g.points_near(np.ascontiguousarray(coarse_pts[idx]), cand, cfg.cluster.eps_m)]
+            w_roi = u1 - u0 + 1
+            k = labels[idx[0]]
+            pu = u0 + roi_pix[band] % w_roi
+            pv = v0 + roi_pix[band] // w_roi
+            nu = np.minimum((pu + s // 2) // s, wc - 1)
+            nv = np.minimum((pv + s // 2) // s, hc - 1)
+            d2 = ((roi_pts[band] - coarse_xyz[nv, nu]) ** 2).sum(axis=1)
+            sure = (coarse_label[nv, nu] == k) & (d2 < eps2)
+            unsure = band[~sure]
+            found = unsure[g.points_near(np.ascontiguousarray(coarse_pts[idx]), np.ascontiguousarray(roi_pts[unsure]), cfg.cluster.eps_m)]
+            near = np.sort(np.concatenate([band[sure], found]))
             if len(near) < cfg.cluster.min_object_points:
                 continue
-            w_roi = u1 - u0 + 1
             full_pix = ((v0 + roi_pix[near] // w_roi) * w_img + u0 + roi_pix[near] % w_roi).astype(np.uint32)
             clouds.append((np.ascontiguousarray(roi_pts[near]), full_pix))
         return clouds
@@ -359,6 +377,8 @@ class Pipeline:
             return None
         box = _robust_footprint(fit_pts, OrientedBox(*fbox))
         if float(np.max(box.extent[:2])) > cfg.cluster.max_object_extent_m:
+            return None
+        if float(np.min(box.extent[:2])) < cfg.cluster.min_object_extent_m:
             return None
         # A "cluster" no taller than the noise band is table noise (far, grazing
         # table regions), not an object.
