@@ -2,6 +2,7 @@
 # Checked against the compiled module by `mypy.stubtest` in `make lint`.
 
 from collections.abc import Sequence
+from typing import final
 
 import numpy as np
 import numpy.typing as npt
@@ -13,11 +14,14 @@ __all__ = [
     "InvalidInputError",
     "NoModelFoundError",
     "PointGraspError",
+    "RenderScene",
     "__version__",
+    "ball_query",
     "convex_hull_2d",
     "dbscan",
     "depth_to_points",
     "euclidean_clusters",
+    "farthest_point_sampling",
     "fit_primitives",
     "get_num_threads",
     "pca",
@@ -30,6 +34,7 @@ __all__ = [
     "segment_plane",
     "set_num_threads",
     "statistical_outlier_removal",
+    "three_nn",
     "voxel_down_sample",
 ]
 
@@ -105,3 +110,45 @@ def fit_primitives(
     threshold: float = 0.002,
 ) -> list[dict[str, object]]: ...
 def points_near(reference: _F32 | _F64, queries: _F32 | _F64, radius: float) -> _U32: ...
+
+# ---- sampling (issue 6: PointNet++ indices) ------------------------------------
+_I64 = npt.NDArray[np.int64]
+
+def farthest_point_sampling(points: _F32 | _F64, m: int, *, start_index: int = 0) -> _I64: ...
+def ball_query(points: _F32 | _F64, queries: _F32 | _F64, radius_m: float, k: int) -> _I64: ...
+def three_nn(known: _F32 | _F64, queries: _F32 | _F64) -> tuple[_I64, _F32]: ...
+
+# ---- rendering (issue 3: synthetic RGB-D scenes) ---------------------------------
+@final
+class RenderScene:
+    """Triangle meshes with their BVHs, built once; render many camera poses."""
+
+    def __new__(cls, meshes: Sequence[tuple[_F32 | _F64, npt.ArrayLike]]) -> RenderScene: ...
+    @property
+    def num_meshes(self) -> int: ...
+    @property
+    def triangle_counts(self) -> list[int]: ...
+    def render(
+        self,
+        world_from_mesh: _F64,
+        camera_from_world: _F64,
+        width: int,
+        height: int,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+    ) -> tuple[_F32, _I32, _I32, _F32, _F32]: ...
+    def shadow_mask(
+        self,
+        world_from_mesh: _F64,
+        camera_from_world: _F64,
+        depth_m: _F32,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        *,
+        centre_cam: _Vec | None = None,
+        tolerance_m: float = 0.0005,
+    ) -> npt.NDArray[np.bool_]: ...

@@ -1,7 +1,274 @@
-//! Bindings for `pg_core::render` (owned by the synth work; see issue 3).
+//! Bindings for `pg_core::render`: a `RenderScene` handle that owns the
+//! meshes' BVHs (built once, with the GIL released) and renders any number
+//! of camera poses.
+//!
+//! Numpy contract: vertices `(N, 3)` float32 (float64 converted), triangles
+//! `(T, 3)` of any integer dtype (copied to u32, range-checked), poses
+//! `(4, 4)` / `(M, 4, 4)` float64 row-major rigid transforms. Outputs are new
+//! arrays that own the core's buffers.
 
+use crate::arrays;
+use crate::errors::invalid;
+use crate::run;
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
+use pg_core::depth::Intrinsics;
+use pg_core::render::{Camera, MeshData, Pose, Scene};
 use pyo3::prelude::*;
+use std::sync::Arc;
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+/// Triangle meshes with their bounding-volume hierarchies, built once.
+///
+/// `RenderScene([(vertices, triangles), ...])`: vertices `(N, 3)` float32
+/// (metres, model frame), triangles `(T, 3)` integer indices. Render with
+/// `render` (depth, ids, normals, barycentrics per pixel) and model stereo
+/// occlusion with `shadow_mask`.
+#[pyclass(frozen, module = "pointgrasp._core")]
+#[derive(Debug)]
+pub struct RenderScene {
+    inner: Arc<Scene>,
+}
+
+type RenderOut<'py> = (
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray2<i32>>,
+    Bound<'py, PyArray2<i32>>,
+    Bound<'py, PyArray3<f32>>,
+    Bound<'py, PyArray3<f32>>,
+);
+
+#[pymethods]
+impl RenderScene {
+    #[new]
+    fn new(py: Python<'_>, meshes: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let mut data = Vec::new();
+        for (i, item) in meshes
+            .try_iter()
+            .map_err(|_| {
+                invalid(
+                    "meshes",
+                    "expected a sequence of (vertices, triangles) pairs",
+                )
+            })?
+            .enumerate()
+        {
+            let item = item?;
+            let (vertices, triangles): (Bound<'_, PyAny>, Bound<'_, PyAny>) =
+                item.extract().map_err(|_| {
+                    invalid(
+                        "meshes",
+                        format!("item {i} is not a (vertices, triangles) pair"),
+                    )
+                })?;
+            let v = arrays::points(&vertices, "vertices")?;
+            data.push(MeshData {
+                vertices: v.as_slice("vertices")?.to_vec(),
+                triangles: triangle_array(&triangles, i)?,
+            });
+        }
+        let scene = run(py, move || Scene::new(data))?;
+        Ok(Self {
+            inner: Arc::new(scene),
+        })
+    }
+
+    /// Number of meshes.
+    #[getter]
+    fn num_meshes(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// Triangle count of each mesh, in scene order.
+    #[getter]
+    fn triangle_counts(&self) -> Vec<usize> {
+        self.inner.triangle_counts()
+    }
+
+    /// Ray-cast every pixel. `world_from_mesh` (M, 4, 4), `camera_from_world`
+    /// (4, 4), pinhole intrinsics in pixels. Returns `(depth_m (H, W) float32
+    /// z-depth, 0 = no hit; mesh_id (H, W) int32, -1 = none; triangle_id
+    /// (H, W) int32, -1 = none; normal_cam (H, W, 3) float32 facing the
+    /// camera; barycentric (H, W, 3) float32)`.
+    #[allow(clippy::too_many_arguments)]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        world_from_mesh: &Bound<'py, PyAny>,
+        camera_from_world: &Bound<'py, PyAny>,
+        width: u32,
+        height: u32,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+    ) -> PyResult<RenderOut<'py>> {
+        let poses = pose_stack(world_from_mesh, "world_from_mesh")?;
+        let camera = Camera {
+            intrinsics: Intrinsics {
+                width,
+                height,
+                fx,
+                fy,
+                cx,
+                cy,
+            },
+            camera_from_world: pose(camera_from_world, "camera_from_world")?,
+        };
+        let scene = self.inner.clone();
+        let r = run(py, move || scene.render(&poses, &camera))?;
+        let (h, w) = (height as usize, width as usize);
+        Ok((
+            PyArray1::from_vec(py, r.depth_m).reshape([h, w])?,
+            PyArray1::from_vec(py, r.mesh_id).reshape([h, w])?,
+            PyArray1::from_vec(py, r.triangle_id).reshape([h, w])?,
+            PyArray1::from_vec(py, r.normal_cam.into_flattened()).reshape([h, w, 3])?,
+            PyArray1::from_vec(py, r.barycentric.into_flattened()).reshape([h, w, 3])?,
+        ))
+    }
+
+    /// Stereo-occlusion shadow: (H, W) bool, true where the surface point of
+    /// a pixel with depth (`depth_m` (H, W) float32, metres) is hidden from
+    /// `centre_cam` (camera-frame point, default the D435 right imager 50 mm
+    /// along +x) by a mesh closer than the point minus `tolerance_m`.
+    #[pyo3(signature = (world_from_mesh, camera_from_world, depth_m, fx, fy, cx, cy, *, centre_cam=None, tolerance_m=5e-4))]
+    #[allow(clippy::too_many_arguments)]
+    fn shadow_mask<'py>(
+        &self,
+        py: Python<'py>,
+        world_from_mesh: &Bound<'py, PyAny>,
+        camera_from_world: &Bound<'py, PyAny>,
+        depth_m: PyReadonlyArray2<'py, f32>,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+        centre_cam: Option<&Bound<'py, PyAny>>,
+        tolerance_m: f64,
+    ) -> PyResult<Bound<'py, PyArray2<bool>>> {
+        let poses = pose_stack(world_from_mesh, "world_from_mesh")?;
+        let (h, w) = (depth_m.shape()[0], depth_m.shape()[1]);
+        let width = u32::try_from(w).map_err(|_| invalid("depth_m", "image too wide"))?;
+        let height = u32::try_from(h).map_err(|_| invalid("depth_m", "image too tall"))?;
+        let camera = Camera {
+            intrinsics: Intrinsics {
+                width,
+                height,
+                fx,
+                fy,
+                cx,
+                cy,
+            },
+            camera_from_world: pose(camera_from_world, "camera_from_world")?,
+        };
+        let centre = centre_cam
+            .map(|c| arrays::vector::<3>(c, "centre_cam"))
+            .transpose()?
+            .unwrap_or([0.05, 0.0, 0.0]);
+        let depth = depth_m.as_slice().map_err(|_| {
+            invalid(
+                "depth_m",
+                "array must be C-contiguous (use np.ascontiguousarray)",
+            )
+        })?;
+        let scene = self.inner.clone();
+        let mask = run(py, move || {
+            scene.shadow_mask(&poses, &camera, depth, centre, tolerance_m)
+        })?;
+        PyArray1::from_vec(py, mask).reshape([h, w])
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "RenderScene(num_meshes={}, triangles={})",
+            self.inner.len(),
+            self.inner.triangle_counts().iter().sum::<usize>()
+        )
+    }
+}
+
+/// `(T, 3)` triangle indices of any integer dtype, range-checked into u32.
+fn triangle_array(obj: &Bound<'_, PyAny>, mesh: usize) -> PyResult<Vec<[u32; 3]>> {
+    let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
+        invalid(
+            "triangles",
+            format!("mesh {mesh}: expected a numpy array of shape (T, 3)"),
+        )
+    })?;
+    if arr.ndim() != 2 || arr.shape()[1] != 3 {
+        return Err(invalid(
+            "triangles",
+            format!("mesh {mesh}: expected shape (T, 3), got {:?}", arr.shape()),
+        ));
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArray2<'_, u32>>() {
+        return Ok(a
+            .as_array()
+            .rows()
+            .into_iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .collect());
+    }
+    let a: PyReadonlyArray2<'_, i64> = match obj.extract::<PyReadonlyArray2<'_, i64>>() {
+        Ok(a) => a,
+        Err(_) => obj
+            .call_method1("astype", ("int64",))?
+            .extract()
+            .map_err(|_| {
+                invalid(
+                    "triangles",
+                    format!(
+                        "mesh {mesh}: expected integer indices, got dtype {}",
+                        arr.dtype()
+                    ),
+                )
+            })?,
+    };
+    let to_u32 = |k: i64| {
+        u32::try_from(k)
+            .map_err(|_| invalid("triangles", format!("mesh {mesh}: index {k} out of range")))
+    };
+    a.as_array()
+        .rows()
+        .into_iter()
+        .map(|r| Ok([to_u32(r[0])?, to_u32(r[1])?, to_u32(r[2])?]))
+        .collect()
+}
+
+/// One `(4, 4)` float64 pose.
+fn pose(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose> {
+    let a: PyReadonlyArray2<'_, f64> = obj
+        .extract()
+        .map_err(|_| invalid(name, "expected a (4, 4) float64 array"))?;
+    let v = a.as_array();
+    if v.shape() != [4, 4] {
+        return Err(invalid(
+            name,
+            format!("expected shape (4, 4), got {:?}", v.shape()),
+        ));
+    }
+    Ok(std::array::from_fn(|r| std::array::from_fn(|c| v[[r, c]])))
+}
+
+/// An `(M, 4, 4)` float64 stack of poses.
+fn pose_stack(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose>> {
+    let a: PyReadonlyArray3<'_, f64> = obj
+        .extract()
+        .map_err(|_| invalid(name, "expected an (M, 4, 4) float64 array"))?;
+    let v = a.as_array();
+    if v.shape()[1..] != [4, 4] {
+        return Err(invalid(
+            name,
+            format!("expected shape (M, 4, 4), got {:?}", v.shape()),
+        ));
+    }
+    Ok((0..v.shape()[0])
+        .map(|m| std::array::from_fn(|r| std::array::from_fn(|c| v[[m, r, c]])))
+        .collect())
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<RenderScene>()?;
     Ok(())
 }

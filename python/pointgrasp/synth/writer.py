@@ -1,0 +1,362 @@
+"""Writing synthetic scenes as Open3D-layout datasets with ground truth.
+
+Layout (``docs/dataset.md``)::
+
+    OUT/
+      dataset.json                 index, written last: the dataset is complete
+      scene_0000/                  a valid Open3D RealSense-recorder dataset
+        camera_intrinsic.json      Open3D PinholeCameraIntrinsic (column-major)
+        color/000000.jpg           RGB, JPEG quality 95 (Pillow, deterministic)
+        depth/000000.png           uint16 millimetres, 0 = no data
+        labels/000000.png          uint16 instance_id * 4 + part
+        groundtruth.json           scene, camera poses, per-frame ground truth
+      scene_0001/ ...
+
+Atomicity: each scene is written into a hidden ``.scene_NNNN.partial-PID``
+folder beside its final name and renamed when every file is written, and
+``dataset.json`` is replaced atomically after the last scene, so an
+interrupted run never leaves a scene folder (or a dataset) that looks
+complete. Determinism: every random draw comes from
+``SeedSequence([seed, scene_index])`` (scene composition and trajectory)
+and ``SeedSequence([seed, scene_index, frame_index])`` (sensor noise), so
+the same arguments give the same bytes, and scene ``k`` does not depend on
+how many scenes are generated.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from pointgrasp import __version__
+from pointgrasp.io import Intrinsics, write_depth_png
+from pointgrasp.synth.errors import SynthError
+from pointgrasp.synth.scene import (
+    CameraSequence,
+    Scene,
+    approach_sequence,
+    generate_scene,
+    passby_sequence,
+    render_frame,
+    scene_groundtruth,
+)
+from pointgrasp.synth.sensor import D435Config
+
+__all__ = ["D435_MODES", "DatasetSpec", "generate_dataset", "parse_resolution", "write_scene"]
+
+#: Depth resolutions the D435 streams (width, height); others are rejected
+#: as a real camera would reject them.
+D435_MODES = ((1280, 720), (848, 480), (640, 480), (640, 360), (480, 270), (424, 240))
+JPEG_QUALITY = 95
+GROUNDTRUTH_FORMAT = "pointgrasp-synth"
+GROUNDTRUTH_VERSION = 1
+
+#: ``progress(scene_index, frames_done, frames_total)``
+ProgressFn = Callable[[int, int, int], None]
+
+
+def parse_resolution(text: str | tuple[int, int]) -> tuple[int, int]:
+    """``"848x480"`` -> (848, 480), checked against :data:`D435_MODES`."""
+    if isinstance(text, tuple):
+        w, h = text
+    else:
+        try:
+            w_s, h_s = text.lower().split("x")
+            w, h = int(w_s), int(h_s)
+        except ValueError as e:
+            raise SynthError(f"resolution must look like 848x480, got {text!r}") from e
+    if (w, h) not in D435_MODES:
+        modes = ", ".join(f"{a}x{b}" for a, b in D435_MODES)
+        raise SynthError(f"{w}x{h} is not a D435 depth mode ({modes})")
+    return w, h
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """What :func:`generate_dataset` makes (all recorded in ``dataset.json``)."""
+
+    scenes: int
+    seed: int
+    objects: str | tuple[str, ...] = "all"
+    sequence: str = "approach"
+    frames: int | None = None
+    resolution: tuple[int, int] = (848, 480)
+    noise: bool = True
+    clutter: bool | None = None
+    n_objects: int | None = None
+
+    def validate(self) -> None:
+        if self.scenes < 1:
+            raise SynthError(f"scenes must be >= 1, got {self.scenes}")
+        if self.seed < 0:
+            raise SynthError(f"seed must be >= 0, got {self.seed}")
+        if self.sequence not in ("approach", "passby"):
+            raise SynthError(f"sequence must be 'approach' or 'passby', got {self.sequence!r}")
+        if self.frames is not None and self.frames < 1:
+            raise SynthError(f"frames must be >= 1, got {self.frames}")
+        parse_resolution(self.resolution)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "scenes": self.scenes,
+            "seed": self.seed,
+            "objects": self.objects if isinstance(self.objects, str) else list(self.objects),
+            "sequence": self.sequence,
+            "frames": self.frames,
+            "resolution": list(self.resolution),
+            "noise": self.noise,
+            "clutter": self.clutter,
+            "n_objects": self.n_objects,
+        }
+
+
+def dumps(obj: Any, level: int = 0) -> str:
+    """JSON with one key per line but numeric vectors and matrices kept on
+    one line each (readable, and a third the size of ``indent=1``)."""
+    pad, inner = " " * level, " " * (level + 1)
+
+    def flat(x: Any) -> bool:
+        return not isinstance(x, (dict, list)) or (
+            isinstance(x, list) and all(not isinstance(y, (dict, list)) for y in x)
+        )
+
+    if isinstance(obj, dict):
+        if not obj:
+            return "{}"
+        items = [f"{inner}{json.dumps(str(k))}: {dumps(v, level + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+    if isinstance(obj, list):
+        if all(flat(x) for x in obj):
+            return json.dumps(obj)
+        return "[\n" + ",\n".join(inner + dumps(x, level + 1) for x in obj) + "\n" + pad + "]"
+    return json.dumps(obj)
+
+
+def _scene_rng(seed: int, scene_index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, scene_index]))
+
+
+def _frame_rng(seed: int, scene_index: int, frame_index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, scene_index, frame_index]))
+
+
+def write_scene(
+    folder: str | os.PathLike[str],
+    scene: Scene,
+    sequence: CameraSequence,
+    *,
+    intrinsics: Intrinsics,
+    sensor: D435Config,
+    noise: bool = True,
+    seed: int = 0,
+    scene_index: int = 0,
+    generator: dict[str, Any] | None = None,
+    progress: ProgressFn | None = None,
+) -> Path:
+    """Render every frame of ``sequence`` and write one scene folder
+    atomically (see the module doc). Raises :class:`SynthError` if
+    ``folder`` exists or cannot be written."""
+    final = Path(folder)
+    if final.exists():
+        raise SynthError(f"{final} already exists")
+    tmp = final.parent / f".{final.name}.partial-{os.getpid()}"
+    try:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        for sub in ("color", "depth", "labels"):
+            (tmp / sub).mkdir(parents=True)
+    except OSError as e:
+        raise SynthError(f"cannot write to {final.parent}: {e}") from e
+    try:
+        intrinsics.to_open3d_json(tmp / "camera_intrinsic.json")
+        frames = []
+        n = len(sequence)
+        for k in range(n):
+            f = render_frame(
+                scene,
+                sequence.world_from_camera[k],
+                intrinsics=intrinsics,
+                sensor=sensor,
+                noise=noise,
+                rng=_frame_rng(seed, scene_index, k),
+                index=k,
+                timestamp_s=float(sequence.timestamps_s[k]),
+                accel_world_mps2=sequence.accel_world_mps2[k],
+                target_instance=sequence.target_instance,
+            )
+            stem = f"{k:06d}"
+            Image.fromarray(f.color).save(
+                tmp / "color" / f"{stem}.jpg",
+                format="JPEG",
+                quality=JPEG_QUALITY,
+                subsampling=0,
+                optimize=False,
+            )
+            depth_mm = np.round(f.depth_m.astype(np.float64) * 1000.0)
+            write_depth_png(
+                tmp / "depth" / f"{stem}.png", np.clip(depth_mm, 0, 65535).astype(np.uint16)
+            )
+            write_depth_png(tmp / "labels" / f"{stem}.png", f.labels)
+            frames.append(f.gt)
+            if progress is not None:
+                progress(scene_index, k + 1, n)
+        gt = _groundtruth(
+            scene, sequence, intrinsics, sensor, noise, seed, scene_index, generator, frames
+        )
+        (tmp / "groundtruth.json").write_text(dumps(gt) + "\n")
+        os.replace(tmp, final)
+    except BaseException as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(e, OSError):
+            raise SynthError(f"writing {final} failed: {e}") from e
+        raise
+    return final
+
+
+def _groundtruth(
+    scene: Scene,
+    seq: CameraSequence,
+    intr: Intrinsics,
+    sensor: D435Config,
+    noise: bool,
+    seed: int,
+    scene_index: int,
+    generator: dict[str, Any] | None,
+    frames: list[dict[str, Any]],
+) -> dict[str, Any]:
+    target = seq.target_instance
+    return {
+        "format": GROUNDTRUTH_FORMAT,
+        "version": GROUNDTRUTH_VERSION,
+        "conventions": {
+            "units": "metres, seconds, m/s^2",
+            "world": "z up, table top is z = 0, user on the -y side",
+            "camera": "RealSense/Open3D: x right, y down, z forward; poses are 4x4 row-major a_from_b",
+            "depth": "depth/*.png uint16 millimetres (depth_scale 1000), z along the optical axis, 0 = no data",
+            "labels": "labels/*.png uint16 = instance_id * 4 + part; instance 0 = table/floor/clutter/nothing; part 0 body, 1 handle",
+            "gravity": "gravity_cam_mps2 = what a static accelerometer reports in the depth camera frame: +9.81 m/s^2 pointing up, away from the table; down_cam is the unit vector towards the table",
+        },
+        "generator": {
+            "pointgrasp_version": __version__,
+            "seed": seed,
+            "scene_index": scene_index,
+            **(generator or {}),
+        },
+        "camera": {
+            "width": intr.width,
+            "height": intr.height,
+            "fx": intr.fx,
+            "fy": intr.fy,
+            "cx": intr.cx,
+            "cy": intr.cy,
+            "depth_scale": 1000.0,
+        },
+        "sensor": {"enabled": noise, **(sensor if noise else D435Config.ideal()).to_json(intr.fx)},
+        "sequence": {
+            "kind": seq.kind,
+            "fps": round(seq.fps, 6),
+            "frame_count": len(seq),
+            "duration_s": round(float(seq.timestamps_s[-1] - seq.timestamps_s[0]), 6)
+            if len(seq)
+            else 0.0,
+            "target_instance": target,
+            "target_name": scene.object(target).name if target is not None else None,
+            "phases": seq.phases,
+        },
+        **scene_groundtruth(scene),
+        "frames": frames,
+    }
+
+
+def _sequence_for(
+    kind: str, scene: Scene, rng: np.random.Generator, frames: int | None
+) -> CameraSequence:
+    if kind == "approach":
+        return approach_sequence(scene, rng, frames=frames)
+    return passby_sequence(scene, rng, frames=frames)
+
+
+def generate_dataset(
+    out: str | os.PathLike[str],
+    spec: DatasetSpec,
+    *,
+    ycb_folder: str | os.PathLike[str] | None = None,
+    sensor: D435Config | None = None,
+    overwrite: bool = False,
+    progress: ProgressFn | None = None,
+) -> list[Path]:
+    """Generate ``spec.scenes`` scenes into ``out/scene_NNNN`` and write
+    ``out/dataset.json``. Raises :class:`SynthError` for bad arguments, an
+    unwritable ``out``, or existing scene folders (unless ``overwrite``)."""
+    spec.validate()
+    width, height = parse_resolution(spec.resolution)
+    intr = Intrinsics.d435(width, height)
+    cfg = sensor if sensor is not None else D435Config()
+    root = Path(out)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise SynthError(f"output folder {root} is not writable: {e}") from e
+    names = [f"scene_{k:04d}" for k in range(spec.scenes)]
+    existing = [n for n in names if (root / n).exists()] + (
+        ["dataset.json"] if (root / "dataset.json").exists() else []
+    )
+    if existing and not overwrite:
+        raise SynthError(
+            f"{root} already holds {', '.join(existing[:3])}{'...' if len(existing) > 3 else ''}; choose an empty folder or pass overwrite"
+        )
+    if (root / "dataset.json").exists():
+        (root / "dataset.json").unlink()
+    objects: str | Sequence[str] = (
+        spec.objects if isinstance(spec.objects, str) else list(spec.objects)
+    )
+    written = []
+    for k, name in enumerate(names):
+        rng = _scene_rng(spec.seed, k)
+        scene = generate_scene(
+            rng,
+            objects=objects,
+            n_objects=spec.n_objects,
+            clutter=spec.clutter,
+            ycb_folder=ycb_folder,
+        )
+        seq = _sequence_for(spec.sequence, scene, rng, spec.frames)
+        if (root / name).exists():
+            shutil.rmtree(root / name)
+        written.append(
+            write_scene(
+                root / name,
+                scene,
+                seq,
+                intrinsics=intr,
+                sensor=cfg,
+                noise=spec.noise,
+                seed=spec.seed,
+                scene_index=k,
+                generator={"spec": spec.to_json()},
+                progress=progress,
+            )
+        )
+    index = {
+        "format": "pointgrasp-synth-dataset",
+        "version": GROUNDTRUTH_VERSION,
+        "pointgrasp_version": __version__,
+        "spec": spec.to_json(),
+        "scenes": names,
+        "complete": True,
+    }
+    tmp = root / f".dataset.json.partial-{os.getpid()}"
+    tmp.write_text(dumps(index) + "\n")
+    os.replace(tmp, root / "dataset.json")
+    return written
