@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     from pointgrasp import evaluate
 
     evaluate.add_parser(sub)
-    for module in ("pointgrasp.synth.cli", "pointgrasp.glove.cli", "pointgrasp.run"):
+    for module in ("pointgrasp.synth.cli", "pointgrasp.glove.cli", "pointgrasp.run", "pointgrasp.train.cli"):
         import importlib
 
         importlib.import_module(module).add_parser(sub)

@@ -103,8 +103,11 @@ class ShapeConfig:
     irregular_rms_m: float = 0.003
     #: Fraction of points within fit_threshold_m needed to accept a curved fit.
     min_inlier_fraction: float = 0.5
-    #: Footprints less elongated than this are gripped across the approach.
+    #: Box footprints less elongated than this are gripped across the line of sight.
     elongation_ratio: float = 1.2
+    #: The same for irregular shapes: their depth-wise extent comes from the visible
+    #: front only, so only a clearly elongated footprint overrides the lateral axis.
+    irregular_elongation_ratio: float = 1.6
 
 
 @dataclass

@@ -150,8 +150,7 @@ def evaluate(dataset: Path, results: Path, *, min_visible_px: int = 300) -> Repo
 
     gt = _load_gt(dataset)
     intr = Intrinsics.from_open3d_json(dataset / "camera_intrinsic.json")
-    scene = gt["scene"]
-    static = {o["instance_id"]: o for o in scene["objects"]}
+    static = {o["instance_id"]: o for o in gt["objects"]}
     frames = {f["stem"]: f for f in gt["frames"]}
     report = Report()
     border = 10

@@ -485,7 +485,9 @@ class Pipeline:
     def _box_grasp(self, kind: str, box: OrientedBox, lateral: F64, confidence: float) -> tuple[str, F64, F64, float, float]:
         ax_long, ax_short = box.rotation[:, 0], box.rotation[:, 1]
         long_m, short_m = float(box.extent[0]), float(box.extent[1])
-        if long_m > self.config.shape.elongation_ratio * short_m:
+        cfg = self.config.shape
+        ratio = cfg.elongation_ratio if kind == "box" else cfg.irregular_elongation_ratio
+        if long_m > ratio * short_m:
             axis, width = ax_short, short_m  # across the narrow side, as the paper's minor axis
         elif abs(ax_long @ lateral) >= abs(ax_short @ lateral):
             axis, width = ax_long, long_m

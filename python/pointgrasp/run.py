@@ -306,7 +306,7 @@ def _run_cmd(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     try:
         config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
-        source = open_source(args.source, realtime=args.realtime)
+        source = open_source(args.source, **({} if args.realtime is None else {"realtime": args.realtime}))
     except (ConfigError, SourceError, ValueError) as e:
         console.print(f"[red]error:[/] {e}")
         return 2
@@ -335,22 +335,26 @@ def _run_cmd(args: argparse.Namespace) -> int:
 
 def _demo_cmd(args: argparse.Namespace) -> int:
     """Generate an approach sequence, drive the simulated glove with it, show the result."""
+    import numpy as np
     from rich.console import Console
 
     from pointgrasp.intent import IntentDetector
     from pointgrasp.overlay import draw_overlay
     from pointgrasp.pipeline import Pipeline
     from pointgrasp.sources import open_source
-    from pointgrasp.synth.cli import generate_dataset
+    from pointgrasp.synth import DatasetSpec, generate_dataset
 
     console = Console(stderr=True)
     out = Path(args.out)
     seq_dir = out / "approach"
     console.print(f"[bold]1/3[/] rendering a synthetic approach sequence into {seq_dir}")
-    generate_dataset(seq_dir, scenes=1, seed=args.seed, objects="ycb" if _ycb_available() else "procedural", sequence="approach")
-    scene = seq_dir if (seq_dir / "depth").is_dir() else sorted(p for p in seq_dir.iterdir() if (p / "depth").is_dir())[0]
+    spec = DatasetSpec(scenes=1, seed=args.seed, objects="ycb" if _ycb_available() else "procedural",
+                       sequence="approach", frames=args.frames, n_objects=3)
+    generate_dataset(seq_dir, spec, overwrite=True)
+    scene = sorted(p for p in seq_dir.iterdir() if (p / "depth").is_dir())[0]
     gt = json.loads((scene / "groundtruth.json").read_text())
-    console.print(f"target of the approach: [bold]{gt.get('target', {}).get('name', gt.get('target'))}[/]")
+    target = gt["sequence"]["target_name"]
+    console.print(f"target of the approach: [bold]{target}[/] (instance {gt['sequence']['target_instance']})")
     console.print("[bold]2/3[/] running pipeline → intent → simulated glove")
     grasp_frame: dict[str, Any] = {}
 
@@ -363,16 +367,29 @@ def _demo_cmd(args: argparse.Namespace) -> int:
     with source, _open_glove("sim", console) as glove:
         stats = run_loop(source, glove, pipeline=Pipeline(), intent=intent, log_path=out / "events.jsonl",
                          echo=sys.stdout, rerun_path=(out / "demo.rrd") if _rerun_available() else None, on_result=keep)
+        from pointgrasp.glove.protocol import GloveError, GloveState
+
+        if stats.grasps:
+            with contextlib.suppress(GloveError):
+                glove.wait_for_state(GloveState.HOLDING, timeout_s=3.0)
         final = glove.get_status().status
     console.print(f"[bold]3/3[/] {stats.frames} frames at {stats.fps:.0f} fps; {stats.grasps} grasp(s); glove {final.state.name}, "
                   f"positions {[round(p, 2) for p in final.positions]}")
+    ok = stats.grasps == 1
     if grasp_frame:
         f = grasp_frame["frame"]
+        fr = next(x for x in gt["frames"] if x["stem"] == f.stem)
+        target_fp = next(o for o in fr["objects"] if o["instance_id"] == gt["sequence"]["target_instance"])
+        grasp_line = next(e for e in stats.events if e["event"] == "grasp")
+        miss_m = float(np.linalg.norm(np.asarray(grasp_line["centroid"]) - np.asarray(target_fp["footprint"]["centre_m"])))
+        right = miss_m < 0.05 + 0.5 * max(target_fp["footprint"]["extent_m"])
+        ok = ok and right
+        console.print(f"grasped {'the target' if right else '[red]the WRONG object[/]'} ({miss_m * 100:.1f} cm from its footprint centre)")
         tid = None
         img = draw_overlay(grasp_frame["result"], f.intrinsics, color=f.color, depth=f.depth, target_id=tid)
         img.save(out / "grasp_overlay.png")
         console.print(f"overlay of the grasp frame: {out / 'grasp_overlay.png'}; events: {out / 'events.jsonl'}")
-    return 0 if stats.grasps == 1 else 1
+    return 0 if ok else 1
 
 
 def _ycb_available() -> bool:
@@ -406,6 +423,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="synthetic approach → pipeline → intent → simulated glove")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--seed", type=int, default=3)
+    d.add_argument("--frames", type=int, default=120, help="frames rendered over the approach (timestamps keep real time)")
     d.add_argument("--dwell", type=float, default=3.0)
     d.add_argument("--reach", type=float, default=0.30)
     d.set_defaults(func=_demo_cmd)

@@ -999,6 +999,18 @@ def render_frame(
     return RenderedFrame(depth, color, labels, gt)
 
 
+def _footprint_hull_world(o: Any) -> list[list[float]]:
+    """Convex hull (counter-clockwise, world xy) of the object's vertical
+    projection: ``pointgrasp eval`` measures the true width along any predicted
+    axis as this polygon's chord."""
+    from pointgrasp.geometry import convex_hull_2d
+
+    v = np.asarray(o.model.mesh.vertices_m, dtype=np.float64)
+    w = v @ np.asarray(o.world_from_object)[:3, :3].T + np.asarray(o.world_from_object)[:3, 3]
+    xy = np.ascontiguousarray(w[:, :2])
+    return np.round(xy[convex_hull_2d(xy)], 6).tolist()
+
+
 def scene_groundtruth(scene: Scene) -> dict[str, Any]:
     """The static part of ``groundtruth.json``: objects and background in the world frame."""
     objects = []
@@ -1025,6 +1037,7 @@ def scene_groundtruth(scene: Scene) -> dict[str, Any]:
                 "rest_pose": o.rest_pose,
                 "world_from_object": np.round(o.world_from_object, 7).tolist(),
                 "footprint_world": o.footprint.to_json(),
+                "footprint_hull_world": _footprint_hull_world(o),
                 "handle_world": o.handle.to_json() if o.handle is not None else None,
                 "triangle_count": m.mesh.triangle_count,
                 "handle_triangle_count": int((m.mesh.part_labels == pm.HANDLE).sum()),
