@@ -24,11 +24,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-import synthetic_frame as sf  # noqa: E402
-
-import pointgrasp  # noqa: E402
-from pointgrasp.io import Intrinsics  # noqa: E402
-from pointgrasp.pipeline import Pipeline  # noqa: E402
+import pointgrasp
+import synthetic_frame as sf
+from pointgrasp.io import Intrinsics
+from pointgrasp.pipeline import Pipeline
 
 
 def _hull2d(p: np.ndarray) -> np.ndarray:
@@ -37,7 +36,12 @@ def _hull2d(p: np.ndarray) -> np.ndarray:
     def half(points):
         out = []
         for q in points:
-            while len(out) >= 2 and (out[-1][0] - out[-2][0]) * (q[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0]) <= 0:
+            while (
+                len(out) >= 2
+                and (out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
+                - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])
+                <= 0
+            ):
                 out.pop()
             out.append(q)
         return out[:-1]
@@ -46,8 +50,12 @@ def _hull2d(p: np.ndarray) -> np.ndarray:
 
 
 def open3d_chain(o3d, depth: np.ndarray, intr: Intrinsics) -> int:
-    pinhole = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-    pcd = o3d.geometry.PointCloud.create_from_depth_image(o3d.geometry.Image(depth), pinhole, depth_scale=1000.0, depth_trunc=1.2)
+    pinhole = o3d.camera.PinholeCameraIntrinsic(
+        intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy
+    )
+    pcd = o3d.geometry.PointCloud.create_from_depth_image(
+        o3d.geometry.Image(depth), pinhole, depth_scale=1000.0, depth_trunc=1.2
+    )
     pcd = pcd.voxel_down_sample(0.004)
     plane, inliers = pcd.segment_plane(0.01, 3, 1000)
     pts = np.asarray(pcd.points)
@@ -124,7 +132,9 @@ def main() -> int:
         n_theirs.append(k)
     mo, mt = statistics.median(ours), statistics.median(theirs)
     print(f"848x480, {args.threads} thread(s), {args.frames} frames x {args.repeat}")
-    print(f"objects per frame: truth {[len(f.objects) for f in frames]}, pointgrasp {n_ours}, open3d {n_theirs}")
+    print(
+        f"objects per frame: truth {[len(f.objects) for f in frames]}, pointgrasp {n_ours}, open3d {n_theirs}"
+    )
     print(f"{'':24}{'median ms':>10}{'p90 ms':>10}")
     print(f"{'pointgrasp Pipeline':24}{mo:10.2f}{np.percentile(ours, 90):10.2f}")
     print(f"{'open3d paper chain':24}{mt:10.2f}{np.percentile(theirs, 90):10.2f}")

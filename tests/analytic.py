@@ -20,10 +20,14 @@ class Camera:
     world_from_camera: np.ndarray  # 4x4
 
     @staticmethod
-    def look_at(target, distance_m: float, elevation_deg: float, azimuth_deg: float = -90.0) -> Camera:
+    def look_at(
+        target, distance_m: float, elevation_deg: float, azimuth_deg: float = -90.0
+    ) -> Camera:
         target = np.asarray(target, dtype=np.float64)
         el, az = math.radians(elevation_deg), math.radians(azimuth_deg)
-        pos = target + distance_m * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        pos = target + distance_m * np.array(
+            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+        )
         fwd = target - pos
         fwd /= np.linalg.norm(fwd)
         right = np.cross(fwd, [0.0, 0.0, 1.0])
@@ -49,7 +53,9 @@ class Camera:
 
 def _rays(intr: Intrinsics, cam: Camera):
     u, v = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
-    dc = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, dtype=np.float64)], -1)
+    dc = np.stack(
+        [(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, dtype=np.float64)], -1
+    )
     r = cam.world_from_camera[:3, :3]
     return cam.world_from_camera[:3, 3], dc.reshape(-1, 3) @ r.T  # t along these = camera z depth
 
@@ -133,7 +139,11 @@ class Shape:
         yaw = math.radians(self.yaw_deg)
         ux = np.array([math.cos(yaw), math.sin(yaw)])
         uy = np.array([-math.sin(yaw), math.cos(yaw)])
-        half = (self.size[0] / 2, self.size[1] / 2) if self.kind == "box" else (self.size[1] / 2, self.size[0])
+        half = (
+            (self.size[0] / 2, self.size[1] / 2)
+            if self.kind == "box"
+            else (self.size[1] / 2, self.size[0])
+        )
         # Slab intersection of the line q + t a with the rectangle |x.ux| <= hx, |x.uy| <= hy.
         t0, t1 = -np.inf, np.inf
         for u, h in ((ux, half[0]), (uy, half[1])):
@@ -147,7 +157,9 @@ class Shape:
         return max(0.0, t1 - t0)
 
 
-def render(shapes: list[Shape], cam: Camera, intr: Intrinsics, table_half_m: float = 0.5) -> np.ndarray:
+def render(
+    shapes: list[Shape], cam: Camera, intr: Intrinsics, table_half_m: float = 0.5
+) -> np.ndarray:
     """Float32 depth (metres, 0 = no hit) of the table and the shapes."""
     o, d = _rays(intr, cam)
     t = np.full(len(d), np.inf)
@@ -166,7 +178,14 @@ def render(shapes: list[Shape], cam: Camera, intr: Intrinsics, table_half_m: flo
         elif s.kind == "upright":
             ts = _cylinder(o, d, np.array([cx, cy, s.size[1] / 2]), [0, 0, 1], s.size[0], s.size[1])
         else:
-            ts = _cylinder(o, d, np.array([cx, cy, s.size[0]]), [math.cos(yaw), math.sin(yaw), 0], s.size[0], s.size[1])
+            ts = _cylinder(
+                o,
+                d,
+                np.array([cx, cy, s.size[0]]),
+                [math.cos(yaw), math.sin(yaw), 0],
+                s.size[0],
+                s.size[1],
+            )
         t = np.minimum(t, ts)
     t[~np.isfinite(t)] = 0
     return t.reshape(intr.height, intr.width).astype(np.float32)

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from analytic import Camera, Shape, d435_noise, render
 
+from analytic import Camera, Shape, d435_noise, render
 from pointgrasp.config import ConfigError, PipelineConfig
 from pointgrasp.io import DatasetError, Intrinsics, open_dataset, write_depth_png
 from pointgrasp.pipeline import Pipeline
@@ -100,7 +100,10 @@ def test_deterministic_jsonl():
 
 def test_object_cut_by_the_border_is_flagged():
     cam = Camera.look_at((0.12, 0.0, 0.03), 0.3, 45)  # the sphere at x=0 leaves the image
-    shapes = [Shape("sphere", (-0.13, 0.0), (0.035,)), Shape("box", (0.12, 0.0), (0.04, 0.04, 0.04))]
+    shapes = [
+        Shape("sphere", (-0.13, 0.0), (0.035,)),
+        Shape("box", (0.12, 0.0), (0.04, 0.04, 0.04)),
+    ]
     result = Pipeline().process(render(shapes, cam, INTR), INTR)
     flags = {round(float(o.width), 2): o.truncated for o in result.objects}
     assert any(flags.values()), flags
@@ -152,10 +155,12 @@ def test_intrinsics_that_do_not_match_the_image():
 def test_corrupt_png_is_a_clear_error(tmp_path):
     (tmp_path / "depth").mkdir()
     (tmp_path / "depth" / "000000.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
-    write_depth_png(tmp_path / "depth" / "000001.png", np.zeros((INTR.height, INTR.width), np.uint16))
+    write_depth_png(
+        tmp_path / "depth" / "000001.png", np.zeros((INTR.height, INTR.width), np.uint16)
+    )
     INTR.to_open3d_json(tmp_path / "camera_intrinsic.json")
     ds = open_dataset(tmp_path)
-    with pytest.raises(DatasetError, match="000000.png"):
+    with pytest.raises(DatasetError, match=r"000000\.png"):
         ds.read(0)
     assert ds.read(1).depth.shape == (INTR.height, INTR.width)
 

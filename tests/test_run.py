@@ -14,7 +14,15 @@ from pointgrasp.synth import DatasetSpec, generate_dataset
 
 def _scene(tmp_path_factory, sequence: str, seed: int):
     out = tmp_path_factory.mktemp(sequence)
-    spec = DatasetSpec(scenes=1, seed=seed, objects="procedural", sequence=sequence, frames=70, resolution=(424, 240), n_objects=3)
+    spec = DatasetSpec(
+        scenes=1,
+        seed=seed,
+        objects="procedural",
+        sequence=sequence,
+        frames=70,
+        resolution=(424, 240),
+        n_objects=3,
+    )
     generate_dataset(out, spec)
     return next(p for p in sorted(out.iterdir()) if (p / "groundtruth.json").is_file())
 
@@ -43,7 +51,9 @@ def test_approach_gives_one_grasp_on_the_target(approach, tmp_path):
     assert g["sent"] is True and g["dwell_s"] >= 3.0
     gt = json.loads((approach / "groundtruth.json").read_text())
     frame = next(f for f in gt["frames"] if f["stem"] == g["frame"])
-    target = next(o for o in frame["objects"] if o["instance_id"] == gt["sequence"]["target_instance"])
+    target = next(
+        o for o in frame["objects"] if o["instance_id"] == gt["sequence"]["target_instance"]
+    )
     others = [o for o in frame["objects"] if o["instance_id"] != gt["sequence"]["target_instance"]]
     d_target = np.linalg.norm(np.subtract(g["centroid"], target["footprint"]["centre_m"]))
     for o in others:
@@ -60,6 +70,21 @@ def test_passby_gives_no_grasp(passby, tmp_path):
 
 def test_dry_run_and_bad_source(approach, tmp_path, capsys):
     log = tmp_path / "e.jsonl"
-    assert main(["run", "--source", str(approach), "--glove", "none", "--log", str(log), "--max-frames", "5"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--source",
+                str(approach),
+                "--glove",
+                "none",
+                "--log",
+                str(log),
+                "--max-frames",
+                "5",
+            ]
+        )
+        == 0
+    )
     assert main(["run", "--source", str(tmp_path / "missing"), "--glove", "none"]) == 2
     assert "missing" in capsys.readouterr().err

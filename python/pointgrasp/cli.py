@@ -15,6 +15,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from rich.markup import escape
+
 __all__ = ["main"]
 
 
@@ -25,7 +27,13 @@ def _console():
 
 
 def _progress(console):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
 
     return Progress(
         TextColumn("[bold]{task.description}"),
@@ -46,11 +54,19 @@ def _add_detect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", type=Path, help="Open3D-layout folder, TUM folder, or one depth PNG")
     p.add_argument("--out", type=Path, required=True, help="JSONL output, one line per frame")
     p.add_argument("--config", type=Path, help="TOML pipeline config (see docs/config.md)")
-    p.add_argument("--intrinsics", type=Path, help="Open3D camera_intrinsic.json (overrides the dataset's)")
+    p.add_argument(
+        "--intrinsics", type=Path, help="Open3D camera_intrinsic.json (overrides the dataset's)"
+    )
     p.add_argument("--overlays", type=Path, help="write one overlay PNG per frame here")
-    p.add_argument("--gravity", action=argparse.BooleanOptionalAction, default=True,
-                   help="use per-frame gravity from the dataset (groundtruth.json or gravity.jsonl) when present")
-    p.add_argument("--no-timings", action="store_true", help="omit timings (byte-identical output across runs)")
+    p.add_argument(
+        "--gravity",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="use per-frame gravity from the dataset (groundtruth.json or gravity.jsonl) when present",
+    )
+    p.add_argument(
+        "--no-timings", action="store_true", help="omit timings (byte-identical output across runs)"
+    )
     p.set_defaults(func=_run_detect)
 
 
@@ -91,7 +107,7 @@ def _run_detect(args: argparse.Namespace) -> int:
         intr = Intrinsics.from_open3d_json(args.intrinsics) if args.intrinsics else None
         ds = open_dataset(args.dataset, intr)
     except (ConfigError, DatasetError) as e:
-        console.print(f"[red]error:[/] {e}")
+        console.print(f"[red]error:[/] {escape(str(e))}")
         return 2
     gravity = _dataset_gravity(ds.root) if args.gravity else {}
     pipeline = Pipeline(config)
@@ -118,15 +134,24 @@ def _run_detect(args: argparse.Namespace) -> int:
                 )
             except (DatasetError, ValueError) as e:
                 failed.append(stem)
-                console.print(f"[yellow]skipped frame {stem}:[/] {e}")
+                console.print(f"[yellow]skipped frame {stem}:[/] {escape(str(e))}")
                 continue
             out.write(result.to_jsonl(timings=not args.no_timings) + "\n")
             n_ok += 1
             if args.overlays:
-                img = draw_overlay(result, frame.intrinsics, color=frame.color, depth=frame.depth, depth_scale=frame.depth_scale)
+                img = draw_overlay(
+                    result,
+                    frame.intrinsics,
+                    color=frame.color,
+                    depth=frame.depth,
+                    depth_scale=frame.depth_scale,
+                )
                 img.save(args.overlays / f"{stem}.png")
     tmp.replace(args.out)
-    console.print(f"{n_ok} frames written to {args.out}" + (f", {len(failed)} skipped: {', '.join(failed[:10])}" if failed else ""))
+    console.print(
+        f"{n_ok} frames written to {args.out}"
+        + (f", {len(failed)} skipped: {', '.join(failed[:10])}" if failed else "")
+    )
     return 0 if n_ok > 0 or len(ds) == 0 else 1
 
 
@@ -136,14 +161,21 @@ def _run_detect(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from pointgrasp import __version__
 
-    parser = argparse.ArgumentParser(prog="pointgrasp", description="Point-cloud grasping for soft robotic gloves")
+    parser = argparse.ArgumentParser(
+        prog="pointgrasp", description="Point-cloud grasping for soft robotic gloves"
+    )
     parser.add_argument("--version", action="version", version=f"pointgrasp {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_detect(sub)
     from pointgrasp import evaluate
 
     evaluate.add_parser(sub)
-    for module in ("pointgrasp.synth.cli", "pointgrasp.glove.cli", "pointgrasp.run", "pointgrasp.train.cli"):
+    for module in (
+        "pointgrasp.synth.cli",
+        "pointgrasp.glove.cli",
+        "pointgrasp.run",
+        "pointgrasp.train.cli",
+    ):
         import importlib
 
         importlib.import_module(module).add_parser(sub)

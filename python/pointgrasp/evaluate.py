@@ -40,7 +40,9 @@ __all__ = ["Match", "add_parser", "chord_length", "evaluate"]
 DISTANCE_BANDS_M = [(0.0, 0.3), (0.3, 0.4), (0.4, 0.5), (0.5, 0.6), (0.6, 10.0)]
 
 
-def chord_length(polygon_xy: npt.ArrayLike, point_xy: npt.ArrayLike, direction_xy: npt.ArrayLike) -> float:
+def chord_length(
+    polygon_xy: npt.ArrayLike, point_xy: npt.ArrayLike, direction_xy: npt.ArrayLike
+) -> float:
     """Length of the intersection of the line ``point + t * direction`` with a convex
     polygon (counter-clockwise or not); 0 if the line misses it."""
     poly = np.asarray(polygon_xy, dtype=np.float64)
@@ -106,15 +108,24 @@ class Report:
         for key in [*names, "ALL"]:
             ms = [m for m in self.matches if key in ("ALL", m.name)]
             gt = sum(self.gt_counts.values()) if key == "ALL" else self.gt_counts.get(key, 0)
-            found = sum(self.found_counts.values()) if key == "ALL" else self.found_counts.get(key, 0)
+            found = (
+                sum(self.found_counts.values()) if key == "ALL" else self.found_counts.get(key, 0)
+            )
             rows[key] = _stats(ms) | {"recall": found / gt if gt else None, "n_gt": gt}
         bands = {}
         for lo, hi in DISTANCE_BANDS_M:
             ms = [m for m in self.matches if lo <= m.distance_m < hi]
             if ms:
                 bands[f"{lo:.1f}-{hi:.1f} m" if hi < 10 else f">{lo:.1f} m"] = _stats(ms)
-        precision = (self.detections - self.false_positives) / self.detections if self.detections else None
-        return {"per_object": rows, "per_distance": bands, "precision": precision, "detections": self.detections}
+        precision = (
+            (self.detections - self.false_positives) / self.detections if self.detections else None
+        )
+        return {
+            "per_object": rows,
+            "per_distance": bands,
+            "precision": precision,
+            "detections": self.detections,
+        }
 
 
 def _stats(ms: list[Match]) -> dict[str, Any]:
@@ -169,7 +180,12 @@ def evaluate(dataset: Path, results: Path, *, min_visible_px: int = 300) -> Repo
         for o in fr["objects"]:
             iid = o["instance_id"]
             ys, xs = np.nonzero(inst_img == iid)
-            cut = len(xs) > 0 and (xs.min() < border or ys.min() < border or xs.max() >= intr.width - border or ys.max() >= intr.height - border)
+            cut = len(xs) > 0 and (
+                xs.min() < border
+                or ys.min() < border
+                or xs.max() >= intr.width - border
+                or ys.max() >= intr.height - border
+            )
             if o.get("depth_px", o.get("visible_px", 0)) >= min_visible_px and not cut:
                 eligible.add(iid)
                 report.gt_counts[static[iid]["name"]] += 1
@@ -188,11 +204,17 @@ def evaluate(dataset: Path, results: Path, *, min_visible_px: int = 300) -> Repo
     return report
 
 
-def _match(obj: dict[str, Any], inst_img: npt.NDArray[np.uint16], intr: Any, fr: dict[str, Any], wfc: npt.NDArray[np.float64]) -> int | None:
+def _match(
+    obj: dict[str, Any],
+    inst_img: npt.NDArray[np.uint16],
+    intr: Any,
+    fr: dict[str, Any],
+    wfc: npt.NDArray[np.float64],
+) -> int | None:
     c = np.asarray(obj["centroid"], dtype=np.float64)
     if c[2] > 1e-6:
-        u = int(round(c[0] / c[2] * intr.fx + intr.cx))
-        v = int(round(c[1] / c[2] * intr.fy + intr.cy))
+        u = round(float(c[0] / c[2] * intr.fx + intr.cx))
+        v = round(float(c[1] / c[2] * intr.fy + intr.cy))
         win = inst_img[max(v - 3, 0) : v + 4, max(u - 3, 0) : u + 4].ravel()
         win = win[win > 0]
         if len(win):
@@ -203,20 +225,31 @@ def _match(obj: dict[str, Any], inst_img: npt.NDArray[np.uint16], intr: Any, fr:
     best = None
     for o in fr["objects"]:
         d = float(np.linalg.norm(np.asarray(o["footprint"]["centre_m"]) - g))
-        if d < 0.04 + 0.5 * float(np.max(o["footprint"]["extent_m"])) and (best is None or d < best[0]):
+        if d < 0.04 + 0.5 * float(np.max(o["footprint"]["extent_m"])) and (
+            best is None or d < best[0]
+        ):
             best = (d, o["instance_id"])
     return best[1] if best else None
 
 
-def _score(obj: dict[str, Any], static: dict[str, Any], wfc: npt.NDArray[np.float64], cam_pos: npt.NDArray[np.float64]) -> Match:
+def _score(
+    obj: dict[str, Any],
+    static: dict[str, Any],
+    wfc: npt.NDArray[np.float64],
+    cam_pos: npt.NDArray[np.float64],
+) -> Match:
     r, t = wfc[:3, :3], wfc[:3, 3]
     gp_w = np.asarray(obj["grasp_points"], dtype=np.float64) @ r.T + t
     axis_w = r @ np.asarray(obj["axis"], dtype=np.float64)
     centre_w = gp_w.mean(axis=0)
     poly = np.asarray(static["footprint_hull_world"], dtype=np.float64)
-    true_w = chord_length(poly, centre_w[:2], axis_w[:2]) if np.linalg.norm(axis_w[:2]) > 1e-9 else 0.0
+    true_w = (
+        chord_length(poly, centre_w[:2], axis_w[:2]) if np.linalg.norm(axis_w[:2]) > 1e-9 else 0.0
+    )
     surf = float(np.mean([_distance_to_polygon(poly, p[:2]) for p in gp_w]))
-    angle = math.degrees(math.asin(min(1.0, abs(float(axis_w[2])) / max(float(np.linalg.norm(axis_w)), 1e-12))))
+    angle = math.degrees(
+        math.asin(min(1.0, abs(float(axis_w[2])) / max(float(np.linalg.norm(axis_w)), 1e-12)))
+    )
     handle_err = None
     if static.get("handle_world") is not None and obj["mode"] == "handle":
         handle_err = float(obj["width"]) - float(static["handle_world"]["width_m"])
@@ -256,19 +289,46 @@ def print_report(summary: dict[str, Any], console: Any) -> None:
         return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
     t = Table(title="per object")
-    for col in ("object", "n", "recall", "RMSE cm", "mean cm", "std cm", "pt→surf cm", "axis°", "true cm"):
+    for col in (
+        "object",
+        "n",
+        "recall",
+        "RMSE cm",
+        "mean cm",
+        "std cm",
+        "pt→surf cm",
+        "axis°",
+        "true cm",
+    ):
         t.add_column(col, justify="right" if col != "object" else "left")
     for name, s in summary["per_object"].items():
-        t.add_row(name, fmt(s.get("n")), fmt(s.get("recall"), 3), fmt(s.get("width_rmse_cm")), fmt(s.get("width_mean_cm")),
-                  fmt(s.get("width_std_cm")), fmt(s.get("point_to_surface_cm")), fmt(s.get("axis_angle_deg"), 1), fmt(s.get("true_width_cm")))
+        t.add_row(
+            name,
+            fmt(s.get("n")),
+            fmt(s.get("recall"), 3),
+            fmt(s.get("width_rmse_cm")),
+            fmt(s.get("width_mean_cm")),
+            fmt(s.get("width_std_cm")),
+            fmt(s.get("point_to_surface_cm")),
+            fmt(s.get("axis_angle_deg"), 1),
+            fmt(s.get("true_width_cm")),
+        )
     console.print(t)
     t = Table(title="per distance")
     for col in ("distance", "n", "RMSE cm", "mean cm", "std cm"):
         t.add_column(col)
     for band, s in summary["per_distance"].items():
-        t.add_row(band, fmt(s["n"]), fmt(s["width_rmse_cm"]), fmt(s["width_mean_cm"]), fmt(s["width_std_cm"]))
+        t.add_row(
+            band,
+            fmt(s["n"]),
+            fmt(s["width_rmse_cm"]),
+            fmt(s["width_mean_cm"]),
+            fmt(s["width_std_cm"]),
+        )
     console.print(t)
-    console.print(f"precision {fmt(summary['precision'], 3)} over {summary['detections']} detections")
+    console.print(
+        f"precision {fmt(summary['precision'], 3)} over {summary['detections']} detections"
+    )
 
 
 def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
@@ -276,10 +336,37 @@ def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     with (out / "matches.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["frame", "name", "category", "distance_m", "width_m", "true_width_m", "error_m", "point_to_surface_m", "axis_angle_deg", "mode", "shape"])
+        w.writerow(
+            [
+                "frame",
+                "name",
+                "category",
+                "distance_m",
+                "width_m",
+                "true_width_m",
+                "error_m",
+                "point_to_surface_m",
+                "axis_angle_deg",
+                "mode",
+                "shape",
+            ]
+        )
         for m in report.matches:
-            w.writerow([m.frame, m.name, m.category, f"{m.distance_m:.4f}", f"{m.width_m:.5f}", f"{m.true_width_m:.5f}",
-                        f"{m.width_m - m.true_width_m:.5f}", f"{m.point_to_surface_m:.5f}", f"{m.axis_angle_deg:.2f}", m.mode, m.shape])
+            w.writerow(
+                [
+                    m.frame,
+                    m.name,
+                    m.category,
+                    f"{m.distance_m:.4f}",
+                    f"{m.width_m:.5f}",
+                    f"{m.true_width_m:.5f}",
+                    f"{m.width_m - m.true_width_m:.5f}",
+                    f"{m.point_to_surface_m:.5f}",
+                    f"{m.axis_angle_deg:.2f}",
+                    m.mode,
+                    m.shape,
+                ]
+            )
     try:
         import matplotlib
 
@@ -299,7 +386,11 @@ def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
     fig.savefig(out / "rmse_per_object.png", dpi=120)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.scatter([m.distance_m for m in report.matches], [(m.width_m - m.true_width_m) * 100 for m in report.matches], s=8)
+    ax.scatter(
+        [m.distance_m for m in report.matches],
+        [(m.width_m - m.true_width_m) * 100 for m in report.matches],
+        s=8,
+    )
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("camera distance (m)")
     ax.set_ylabel("width error (cm)")
@@ -320,7 +411,9 @@ def _run(args: argparse.Namespace) -> int:
     console = Console()
     roots = _datasets(args.dataset)
     if not roots:
-        console.print(f"[red]error:[/] {args.dataset}: no groundtruth.json (made by `pointgrasp synth`)")
+        console.print(
+            f"[red]error:[/] {args.dataset}: no groundtruth.json (made by `pointgrasp synth`)"
+        )
         return 2
     results = args.results
     reports = []
@@ -341,8 +434,12 @@ def _run(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="score detect results against synthetic ground truth")
-    p.add_argument("dataset", type=Path, help="a `pointgrasp synth` scene folder (or a folder of them)")
-    p.add_argument("--results", type=Path, required=True, help="detect JSONL (or a folder of <scene>.jsonl)")
+    p.add_argument(
+        "dataset", type=Path, help="a `pointgrasp synth` scene folder (or a folder of them)"
+    )
+    p.add_argument(
+        "--results", type=Path, required=True, help="detect JSONL (or a folder of <scene>.jsonl)"
+    )
     p.add_argument("--report", type=Path, help="write summary.json, matches.csv and plots here")
     p.add_argument("--min-visible-px", type=int, default=300)
     p.set_defaults(func=_run)

@@ -63,7 +63,9 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
-            raise DatasetError(f"intrinsics: image size must be positive, got {self.width}x{self.height}")
+            raise DatasetError(
+                f"intrinsics: image size must be positive, got {self.width}x{self.height}"
+            )
         for name in ("fx", "fy"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -100,7 +102,11 @@ class Intrinsics:
     def to_open3d_json(self, path: str | os.PathLike[str]) -> None:
         """Write Open3D's ``camera_intrinsic.json``."""
         m = [self.fx, 0.0, 0.0, 0.0, self.fy, 0.0, self.cx, self.cy, 1.0]
-        Path(path).write_text(json.dumps({"width": self.width, "height": self.height, "intrinsic_matrix": m}, indent=1))
+        Path(path).write_text(
+            json.dumps(
+                {"width": self.width, "height": self.height, "intrinsic_matrix": m}, indent=1
+            )
+        )
 
     def check_image(self, shape: tuple[int, ...], what: str = "depth") -> None:
         """Raise :class:`DatasetError` if an image of ``shape`` does not fit."""
@@ -166,7 +172,14 @@ class _FrameRef:
 class Dataset:
     """A sequence of frames on disk; iterate to read them lazily."""
 
-    def __init__(self, root: Path, refs: list[_FrameRef], intrinsics: Intrinsics, depth_scale: float, kind: str):
+    def __init__(
+        self,
+        root: Path,
+        refs: list[_FrameRef],
+        intrinsics: Intrinsics,
+        depth_scale: float,
+        kind: str,
+    ):
         self.root = root
         self.refs = refs
         self.intrinsics = intrinsics
@@ -205,7 +218,14 @@ def _open3d_layout(root: Path, intrinsics: Intrinsics | None) -> Dataset:
     for p in depth_files:
         color = None
         if color_dir is not None:
-            color = next((color_dir / (p.stem + e) for e in _IMAGE_EXTS if (color_dir / (p.stem + e)).exists()), None)
+            color = next(
+                (
+                    color_dir / (p.stem + e)
+                    for e in _IMAGE_EXTS
+                    if (color_dir / (p.stem + e)).exists()
+                ),
+                None,
+            )
         refs.append(_FrameRef(p.stem, p, color, None))
     if intrinsics is None:
         ij = root / "camera_intrinsic.json"
@@ -242,7 +262,11 @@ def _tum_layout(root: Path, intrinsics: Intrinsics | None) -> Dataset:
         refs.append(_FrameRef(Path(name).stem, root / name, color, t))
     if intrinsics is None:
         ij = root / "camera_intrinsic.json"
-        intrinsics = Intrinsics.from_open3d_json(ij) if ij.exists() else Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+        intrinsics = (
+            Intrinsics.from_open3d_json(ij)
+            if ij.exists()
+            else Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+        )
     return Dataset(root, refs, intrinsics, 5000.0, "tum")
 
 
@@ -255,7 +279,9 @@ def open_dataset(path: str | os.PathLike[str], intrinsics: Intrinsics | None = N
     if root.is_file():
         if intrinsics is None:
             raise DatasetError(f"{root}: a single depth image needs intrinsics (--intrinsics FILE)")
-        return Dataset(root.parent, [_FrameRef(root.stem, root, None, None)], intrinsics, 1000.0, "single")
+        return Dataset(
+            root.parent, [_FrameRef(root.stem, root, None, None)], intrinsics, 1000.0, "single"
+        )
     if not root.is_dir():
         raise DatasetError(f"{root}: no such file or folder")
     # TUM folders also have a depth/ folder: depth.txt is what tells them apart.

@@ -16,7 +16,15 @@ from pointgrasp.results import FrameResult
 
 __all__ = ["depth_colormap", "draw_overlay", "project"]
 
-_PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240)]
+_PALETTE = [
+    (230, 25, 75),
+    (60, 180, 75),
+    (255, 225, 25),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+]
 
 
 def project(points: npt.ArrayLike, intr: Intrinsics) -> npt.NDArray[np.float64]:
@@ -26,7 +34,9 @@ def project(points: npt.ArrayLike, intr: Intrinsics) -> npt.NDArray[np.float64]:
     return np.stack([p[:, 0] / z * intr.fx + intr.cx, p[:, 1] / z * intr.fy + intr.cy], axis=1)
 
 
-def depth_colormap(depth: npt.NDArray[np.generic], depth_scale: float = 1000.0) -> npt.NDArray[np.uint8]:
+def depth_colormap(
+    depth: npt.NDArray[np.generic], depth_scale: float = 1000.0
+) -> npt.NDArray[np.uint8]:
     """A near-red / far-blue colour map of a depth image; no data is black."""
     d = depth.astype(np.float64) / (depth_scale if depth.dtype == np.uint16 else 1.0)
     valid = d > 0
@@ -72,7 +82,9 @@ def draw_overlay(
     for obj in result.objects:
         col = _PALETTE[obj.id % len(_PALETTE)]
         if obj.pixels is not None and len(obj.pixels) >= 3:
-            uv = np.stack([obj.pixels % intr.width, obj.pixels // intr.width], axis=1).astype(np.float64)
+            uv = np.stack([obj.pixels % intr.width, obj.pixels // intr.width], axis=1).astype(
+                np.float64
+            )
             outline = _hull(uv)
             if len(outline) >= 3:
                 draw.line([*outline, outline[0]], fill=col, width=3 if obj.id == target_id else 2)
@@ -81,9 +93,13 @@ def draw_overlay(
         draw.line([(u0, v0), (u1, v1)], fill=(255, 255, 255), width=2)
         for u, v in gp:
             draw.ellipse([u - 5, v - 5, u + 5, v + 5], fill=(255, 0, 0), outline=(255, 255, 255))
-        label = f"#{obj.id} {obj.shape} {obj.width * 100:.1f} cm" + (" (cut)" if obj.truncated else "")
+        label = f"#{obj.id} {obj.shape} {obj.width * 100:.1f} cm" + (
+            " (cut)" if obj.truncated else ""
+        )
         cu, cv = project(obj.centroid, intr)[0]
-        draw.text((cu + 8, cv - 18), label, fill=(255, 255, 255), stroke_width=2, stroke_fill=(0, 0, 0))
+        draw.text(
+            (cu + 8, cv - 18), label, fill=(255, 255, 255), stroke_width=2, stroke_fill=(0, 0, 0)
+        )
     return img
 
 

@@ -137,7 +137,9 @@ def handle_grasp(
 class Pipeline:
     """Depth frame → :class:`FrameResult`. Reuse one instance across frames."""
 
-    def __init__(self, config: PipelineConfig | None = None, *, segmenter: PartSegmenter | None = None):
+    def __init__(
+        self, config: PipelineConfig | None = None, *, segmenter: PartSegmenter | None = None
+    ):
         self.config = config or PipelineConfig()
         self.config.validate()
         self.segmenter = segmenter
@@ -169,7 +171,9 @@ class Pipeline:
             raise ValueError(f"depth must be a 2-D image, got shape {depth.shape}")
         intrinsics.check_image(depth.shape)
         if color is not None and np.asarray(color).shape[:2] != depth.shape:
-            raise ValueError(f"color image {np.asarray(color).shape[:2]} does not match depth {depth.shape}")
+            raise ValueError(
+                f"color image {np.asarray(color).shape[:2]} does not match depth {depth.shape}"
+            )
         if depth.dtype == np.float64:
             depth = depth.astype(np.float32)
         depth = np.ascontiguousarray(depth)
@@ -222,7 +226,9 @@ class Pipeline:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
         t = lap("plane", t)
-        if len(inliers) < cfg.plane.min_inliers or len(inliers) < cfg.plane.min_inlier_fraction * len(pts):
+        if len(inliers) < cfg.plane.min_inliers or len(
+            inliers
+        ) < cfg.plane.min_inlier_fraction * len(pts):
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
         try:
@@ -247,7 +253,9 @@ class Pipeline:
             above_pts = np.ascontiguousarray(pts[above])
             labels = g.dbscan(above_pts, cfg.cluster.eps_m, cfg.cluster.min_points)
             t = lap("cluster", t)
-            clouds = self._recover(depth, depth_scale, intrinsics, above_pts, pix[above], labels, plane)
+            clouds = self._recover(
+                depth, depth_scale, intrinsics, above_pts, pix[above], labels, plane
+            )
             t = lap("recover", t)
             objects = self._objects(clouds, plane, intrinsics, depth.shape)
             t = lap("objects", t)
@@ -313,7 +321,9 @@ class Pipeline:
             if len(roi_pts) == 0:
                 continue
             height = roi_pts.astype(np.float64) @ n + d
-            band = np.flatnonzero((height >= cfg.prism.min_height_m) & (height <= cfg.prism.max_height_m))
+            band = np.flatnonzero(
+                (height >= cfg.prism.min_height_m) & (height <= cfg.prism.max_height_m)
+            )
             w_roi = u1 - u0 + 1
             k = labels[idx[0]]
             pu = u0 + roi_pix[band] % w_roi
@@ -323,11 +333,19 @@ class Pipeline:
             d2 = ((roi_pts[band] - coarse_xyz[nv, nu]) ** 2).sum(axis=1)
             sure = (coarse_label[nv, nu] == k) & (d2 < eps2)
             unsure = band[~sure]
-            found = unsure[g.points_near(np.ascontiguousarray(coarse_pts[idx]), np.ascontiguousarray(roi_pts[unsure]), cfg.cluster.eps_m)]
+            found = unsure[
+                g.points_near(
+                    np.ascontiguousarray(coarse_pts[idx]),
+                    np.ascontiguousarray(roi_pts[unsure]),
+                    cfg.cluster.eps_m,
+                )
+            ]
             near = np.sort(np.concatenate([band[sure], found]))
             if len(near) < cfg.cluster.min_object_points:
                 continue
-            full_pix = ((v0 + roi_pix[near] // w_roi) * w_img + u0 + roi_pix[near] % w_roi).astype(np.uint32)
+            full_pix = ((v0 + roi_pix[near] // w_roi) * w_img + u0 + roi_pix[near] % w_roi).astype(
+                np.uint32
+            )
             clouds.append((np.ascontiguousarray(roi_pts[near]), full_pix))
         return clouds
 
@@ -368,7 +386,9 @@ class Pipeline:
         if len(fit_pts) > MAX_FIT_POINTS:
             fit_pts = np.ascontiguousarray(fit_pts[:: math.ceil(len(fit_pts) / MAX_FIT_POINTS)])
         if cfg.outlier.nb_neighbors > 0:
-            kept = g.statistical_outlier_removal(fit_pts, cfg.outlier.nb_neighbors, cfg.outlier.std_ratio)
+            kept = g.statistical_outlier_removal(
+                fit_pts, cfg.outlier.nb_neighbors, cfg.outlier.std_ratio
+            )
             if len(kept) >= cfg.cluster.min_object_points // 2:
                 fit_pts = np.ascontiguousarray(fit_pts[kept])
         try:
@@ -382,7 +402,10 @@ class Pipeline:
             return None
         # A "cluster" no taller than the noise band is table noise (far, grazing
         # table regions), not an object.
-        if float(box.extent[2]) < cfg.prism.min_height_m + 3 * _sigma_m(float(np.median(fit_pts[:, 2]))) + 0.002:
+        if (
+            float(box.extent[2])
+            < cfg.prism.min_height_m + 3 * _sigma_m(float(np.median(fit_pts[:, 2]))) + 0.002
+        ):
             return None
         centroid = obj.astype(np.float64).mean(axis=0)
         # The hand approaches from the camera: "lateral" is the table-parallel
@@ -399,18 +422,51 @@ class Pipeline:
                 and hm.mean() >= cfg.handle.min_handle_fraction
                 and len(hm) == len(obj)
             ):
-                hg = handle_grasp(obj, hm, plane, eps_m=cfg.handle.dbscan_eps_m, min_points=cfg.handle.dbscan_min_points)
+                hg = handle_grasp(
+                    obj,
+                    hm,
+                    plane,
+                    eps_m=cfg.handle.dbscan_eps_m,
+                    min_points=cfg.handle.dbscan_min_points,
+                )
                 if hg is not None:
                     gp, hc, width, hcount = hg
                     axis = _unit(gp[1] - gp[0])
                     return ObjectResult(
-                        0, "handle", "irregular", centroid, gp, width, axis, box, len(obj),
-                        min(1.0, hcount / 200.0), truncated, hc, hcount, opix,
+                        0,
+                        "handle",
+                        "irregular",
+                        centroid,
+                        gp,
+                        width,
+                        axis,
+                        box,
+                        len(obj),
+                        min(1.0, hcount / 200.0),
+                        truncated,
+                        hc,
+                        hcount,
+                        opix,
                     )
 
-        shape_name, center, axis, width, confidence = self._grasp_from_shape(fit_pts, plane, box, lateral)
+        shape_name, center, axis, width, confidence = self._grasp_from_shape(
+            fit_pts, plane, box, lateral
+        )
         gp = np.stack([center - axis * width / 2, center + axis * width / 2])
-        return ObjectResult(0, "simple", shape_name, centroid, gp, width, axis, box, len(obj), confidence, truncated, pixels=opix)
+        return ObjectResult(
+            0,
+            "simple",
+            shape_name,
+            centroid,
+            gp,
+            width,
+            axis,
+            box,
+            len(obj),
+            confidence,
+            truncated,
+            pixels=opix,
+        )
 
     def _truncated(self, obj: F32, opix: npt.NDArray[np.uint32], shape: tuple[int, ...]) -> bool:
         cfg = self.config
@@ -436,19 +492,28 @@ class Pipeline:
             f
             for f in fits
             if f["shape"] == "box"
-            or (float(f["inlier_fraction"]) >= cfg.min_inlier_fraction and self._plausible(f, plane, box))  # type: ignore[arg-type]
+            or (
+                float(f["inlier_fraction"]) >= cfg.min_inlier_fraction
+                and self._plausible(f, plane, box)
+            )  # type: ignore[arg-type]
         ]
         chosen = None
         if candidates:
             best_rms = min(float(f["rms"]) for f in candidates)  # type: ignore[arg-type]
-            ok = [f for f in candidates if float(f["rms"]) <= best_rms * cfg.simpler_shape_tolerance + 1e-5]  # type: ignore[arg-type]
+            ok = [
+                f
+                for f in candidates
+                if float(f["rms"]) <= best_rms * cfg.simpler_shape_tolerance + 1e-5
+            ]  # type: ignore[arg-type]
             chosen = min(ok, key=lambda f: (_SIMPLICITY[str(f["shape"])], float(f["rms"])))  # type: ignore[arg-type]
             if best_rms > cfg.irregular_rms_m + 2 * sigma:
                 chosen = None
         if chosen is None:
             return self._box_grasp("irregular", box, lateral, 0.5)
         rms = float(chosen["rms"])  # type: ignore[arg-type]
-        confidence = float(chosen["inlier_fraction"]) * math.exp(-rms / (cfg.irregular_rms_m + 2 * sigma))  # type: ignore[arg-type]
+        confidence = float(chosen["inlier_fraction"]) * math.exp(
+            -rms / (cfg.irregular_rms_m + 2 * sigma)
+        )  # type: ignore[arg-type]
         kind = str(chosen["shape"])
         if kind == "sphere":
             c = np.asarray(chosen["center"], dtype=np.float64)
@@ -482,7 +547,9 @@ class Pipeline:
             return resting and 2 * r <= slack * foot_long
         return resting and 2 * r <= slack * max(foot_short, float(box.extent[2]))
 
-    def _box_grasp(self, kind: str, box: OrientedBox, lateral: F64, confidence: float) -> tuple[str, F64, F64, float, float]:
+    def _box_grasp(
+        self, kind: str, box: OrientedBox, lateral: F64, confidence: float
+    ) -> tuple[str, F64, F64, float, float]:
         ax_long, ax_short = box.rotation[:, 0], box.rotation[:, 1]
         long_m, short_m = float(box.extent[0]), float(box.extent[1])
         cfg = self.config.shape

@@ -87,7 +87,9 @@ class ObjectResult:
             "truncated": bool(self.truncated),
         }
         if self.mode == "handle":
-            out["handle_centroid"] = _vec(self.handle_centroid) if self.handle_centroid is not None else None
+            out["handle_centroid"] = (
+                _vec(self.handle_centroid) if self.handle_centroid is not None else None
+            )
             out["handle_points"] = int(self.handle_points or 0)
         return out
 
@@ -129,11 +131,15 @@ class FrameResult:
                     grasp_points=np.array(o["grasp_points"]),
                     width=o["width"],
                     axis=np.array(o["axis"]),
-                    box=OrientedBox(np.array(b["center"]), np.array(b["extent"]), np.array(b["rotation"])),
+                    box=OrientedBox(
+                        np.array(b["center"]), np.array(b["extent"]), np.array(b["rotation"])
+                    ),
                     n_points=o["n_points"],
                     confidence=o["confidence"],
                     truncated=o["truncated"],
-                    handle_centroid=np.array(o["handle_centroid"]) if o.get("handle_centroid") else None,
+                    handle_centroid=np.array(o["handle_centroid"])
+                    if o.get("handle_centroid")
+                    else None,
                     handle_points=o.get("handle_points"),
                 )
             )

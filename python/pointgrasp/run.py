@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from rich.markup import escape
+
 __all__ = ["LoopStats", "add_parser", "run_loop"]
 
 
@@ -157,13 +159,37 @@ def run_loop(
                 log.write(line)
             if glove is not None:
                 for gev in glove.pop_events():
-                    if gev.kind.value in ("fault_raised", "disconnected", "reconnect_failed", "stop_failed", "status_stale"):
+                    if gev.kind.value in (
+                        "fault_raised",
+                        "disconnected",
+                        "reconnect_failed",
+                        "stop_failed",
+                        "status_stale",
+                    ):
                         stats.faults += 1
-                        log.write({"t": t, "frame": frame.stem, "event": "fault", "track": None, "centroid": None,
-                                   "kind": gev.kind.value, "message": gev.message})
+                        log.write(
+                            {
+                                "t": t,
+                                "frame": frame.stem,
+                                "event": "fault",
+                                "track": None,
+                                "centroid": None,
+                                "kind": gev.kind.value,
+                                "message": gev.message,
+                            }
+                        )
                     elif gev.kind.value in ("reconnected", "state_changed", "fault_cleared"):
-                        log.write({"t": t, "frame": frame.stem, "event": "glove", "track": None, "centroid": None,
-                                   "kind": gev.kind.value, "message": gev.message})
+                        log.write(
+                            {
+                                "t": t,
+                                "frame": frame.stem,
+                                "event": "glove",
+                                "track": None,
+                                "centroid": None,
+                                "kind": gev.kind.value,
+                                "message": gev.message,
+                            }
+                        )
             if on_result is not None:
                 on_result(frame, result, events)
             if viz is not None:
@@ -180,7 +206,16 @@ def run_loop(
                     stats.releases += 1
                     log.write(line)
             elif key == "s" and glove is not None:
-                log.write({"t": t, "frame": frame.stem, "event": "stop", "track": None, "centroid": None, **_send(glove, "stop")})
+                log.write(
+                    {
+                        "t": t,
+                        "frame": frame.stem,
+                        "event": "stop",
+                        "track": None,
+                        "centroid": None,
+                        **_send(glove, "stop"),
+                    }
+                )
             elif key == "q":
                 break
             if max_frames is not None and stats.frames >= max_frames:
@@ -205,13 +240,19 @@ def _send(glove: Any | None, what: str) -> dict[str, Any]:
         return {"sent": False, "error": f"{type(e).__name__}: {e}"}
 
 
-def _send_grasp(glove: Any | None, ev: Any, arrived_s: float, armed_states: Any, fault_cls: Any) -> dict[str, Any]:
+def _send_grasp(
+    glove: Any | None, ev: Any, arrived_s: float, armed_states: Any, fault_cls: Any
+) -> dict[str, Any]:
     if glove is None:
         return {"sent": False}
     from pointgrasp.glove.protocol import GloveError
 
     st = glove.status
-    if st is None or st.status.state not in armed_states or st.status.faults & ~fault_cls.BAD_FRAME_RATE:
+    if (
+        st is None
+        or st.status.state not in armed_states
+        or st.status.faults & ~fault_cls.BAD_FRAME_RATE
+    ):
         state = st.status.state.name if st is not None else "unknown"
         return {"sent": False, "error": f"glove not armed and fault-free (state {state})"}
     targets = [ev.motor_targets["flexion"], ev.motor_targets["extension"]]
@@ -230,7 +271,9 @@ def _status_line(stats: LoopStats, intent: Any, glove: Any | None) -> None:
     fps = 1e3 / (sum(stats.frame_ms[-30:]) / len(stats.frame_ms[-30:])) if stats.frame_ms else 0.0
     tgt = intent.target
     target = f"#{tgt.id} {float(tgt.centroid[2]):.2f}m" if tgt is not None else "-"
-    gstate = glove.status.status.state.name if glove is not None and glove.status is not None else "-"
+    gstate = (
+        glove.status.status.state.name if glove is not None and glove.status is not None else "-"
+    )
     msg = f"\r{fps:5.1f} fps  target {target:>12}  dwell {intent.dwell_progress * 100:3.0f}%  {intent.state.value:16} glove {gstate:10} grasps {stats.grasps}"
     print(msg, end="", file=sys.stderr, flush=True)
 
@@ -253,9 +296,16 @@ class _Rerun:
         rr = self.rr
         rr.set_time("frame", sequence=int(frame.stem) if frame.stem.isdigit() else 0)
         for o in result.objects:
-            rr.log(f"objects/{o.id}/grasp", rr.LineStrips3D([o.grasp_points]), rr.Points3D(o.grasp_points, radii=0.004))
+            rr.log(
+                f"objects/{o.id}/grasp",
+                rr.LineStrips3D([o.grasp_points]),
+                rr.Points3D(o.grasp_points, radii=0.004),
+            )
         d = np.asarray(intent.config.ray_direction, dtype=float)
-        rr.log("palm_ray", rr.Arrows3D(origins=[intent.config.ray_origin_m], vectors=[d * intent.config.reach_m]))
+        rr.log(
+            "palm_ray",
+            rr.Arrows3D(origins=[intent.config.ray_origin_m], vectors=[d * intent.config.reach_m]),
+        )
         rr.log("dwell", rr.Scalars(intent.dwell_progress))
 
 
@@ -280,7 +330,9 @@ def _open_glove(spec: str | None, console: Any) -> Iterator[Any]:
         with Glove(port) as glove:
             st = glove.get_status().status
             if st.state in (GloveState.STOPPED, GloveState.FAULT):
-                console.print(f"glove is {st.state.name} (faults {st.faults!r}); clearing before arming")
+                console.print(
+                    f"glove is {st.state.name} (faults {st.faults!r}); clearing before arming"
+                )
                 glove.clear_fault()
             glove.arm()
             yield glove
@@ -306,9 +358,11 @@ def _run_cmd(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     try:
         config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
-        source = open_source(args.source, **({} if args.realtime is None else {"realtime": args.realtime}))
+        source = open_source(
+            args.source, **({} if args.realtime is None else {"realtime": args.realtime})
+        )
     except (ConfigError, SourceError, ValueError) as e:
-        console.print(f"[red]error:[/] {e}")
+        console.print(f"[red]error:[/] {escape(str(e))}")
         return 2
     try:
         with source, _open_glove(args.glove, console) as glove:
@@ -324,12 +378,14 @@ def _run_cmd(args: argparse.Namespace) -> int:
                 rerun_path=args.rerun,
             )
     except GloveError as e:
-        console.print(f"[red]glove error:[/] {e}")
+        console.print(f"[red]glove error:[/] {escape(str(e))}")
         return 3
     except KeyboardInterrupt:
         console.print("interrupted: glove left in STOP")
         return 0
-    console.print(f"{stats.frames} frames, {stats.fps:.1f} fps (processing), {stats.grasps} grasp(s), {stats.releases} release(s), {stats.faults} fault(s)")
+    console.print(
+        f"{stats.frames} frames, {stats.fps:.1f} fps (processing), {stats.grasps} grasp(s), {stats.releases} release(s), {stats.faults} fault(s)"
+    )
     return 0
 
 
@@ -348,13 +404,21 @@ def _demo_cmd(args: argparse.Namespace) -> int:
     out = Path(args.out)
     seq_dir = out / "approach"
     console.print(f"[bold]1/3[/] rendering a synthetic approach sequence into {seq_dir}")
-    spec = DatasetSpec(scenes=1, seed=args.seed, objects="ycb" if _ycb_available() else "procedural",
-                       sequence="approach", frames=args.frames, n_objects=3)
+    spec = DatasetSpec(
+        scenes=1,
+        seed=args.seed,
+        objects="ycb" if _ycb_available() else "procedural",
+        sequence="approach",
+        frames=args.frames,
+        n_objects=3,
+    )
     generate_dataset(seq_dir, spec, overwrite=True)
     scene = sorted(p for p in seq_dir.iterdir() if (p / "depth").is_dir())[0]
     gt = json.loads((scene / "groundtruth.json").read_text())
     target = gt["sequence"]["target_name"]
-    console.print(f"target of the approach: [bold]{target}[/] (instance {gt['sequence']['target_instance']})")
+    console.print(
+        f"target of the approach: [bold]{target}[/] (instance {gt['sequence']['target_instance']})"
+    )
     console.print("[bold]2/3[/] running pipeline → intent → simulated glove")
     grasp_frame: dict[str, Any] = {}
 
@@ -365,30 +429,52 @@ def _demo_cmd(args: argparse.Namespace) -> int:
     intent = IntentDetector(_intent_config(args))
     source = open_source(str(scene), realtime=False)
     with source, _open_glove("sim", console) as glove:
-        stats = run_loop(source, glove, pipeline=Pipeline(), intent=intent, log_path=out / "events.jsonl",
-                         echo=sys.stdout, rerun_path=(out / "demo.rrd") if _rerun_available() else None, on_result=keep)
+        stats = run_loop(
+            source,
+            glove,
+            pipeline=Pipeline(),
+            intent=intent,
+            log_path=out / "events.jsonl",
+            echo=sys.stdout,
+            rerun_path=(out / "demo.rrd") if _rerun_available() else None,
+            on_result=keep,
+        )
         from pointgrasp.glove.protocol import GloveError, GloveState
 
         if stats.grasps:
             with contextlib.suppress(GloveError):
                 glove.wait_for_state(GloveState.HOLDING, timeout_s=3.0)
         final = glove.get_status().status
-    console.print(f"[bold]3/3[/] {stats.frames} frames at {stats.fps:.0f} fps; {stats.grasps} grasp(s); glove {final.state.name}, "
-                  f"positions {[round(p, 2) for p in final.positions]}")
+    console.print(
+        f"[bold]3/3[/] {stats.frames} frames at {stats.fps:.0f} fps; {stats.grasps} grasp(s); glove {final.state.name}, "
+        f"positions {[round(p, 2) for p in final.positions]}"
+    )
     ok = stats.grasps == 1
     if grasp_frame:
         f = grasp_frame["frame"]
         fr = next(x for x in gt["frames"] if x["stem"] == f.stem)
-        target_fp = next(o for o in fr["objects"] if o["instance_id"] == gt["sequence"]["target_instance"])
+        target_fp = next(
+            o for o in fr["objects"] if o["instance_id"] == gt["sequence"]["target_instance"]
+        )
         grasp_line = next(e for e in stats.events if e["event"] == "grasp")
-        miss_m = float(np.linalg.norm(np.asarray(grasp_line["centroid"]) - np.asarray(target_fp["footprint"]["centre_m"])))
+        miss_m = float(
+            np.linalg.norm(
+                np.asarray(grasp_line["centroid"]) - np.asarray(target_fp["footprint"]["centre_m"])
+            )
+        )
         right = miss_m < 0.05 + 0.5 * max(target_fp["footprint"]["extent_m"])
         ok = ok and right
-        console.print(f"grasped {'the target' if right else '[red]the WRONG object[/]'} ({miss_m * 100:.1f} cm from its footprint centre)")
+        console.print(
+            f"grasped {'the target' if right else '[red]the WRONG object[/]'} ({miss_m * 100:.1f} cm from its footprint centre)"
+        )
         tid = None
-        img = draw_overlay(grasp_frame["result"], f.intrinsics, color=f.color, depth=f.depth, target_id=tid)
+        img = draw_overlay(
+            grasp_frame["result"], f.intrinsics, color=f.color, depth=f.depth, target_id=tid
+        )
         img.save(out / "grasp_overlay.png")
-        console.print(f"overlay of the grasp frame: {out / 'grasp_overlay.png'}; events: {out / 'events.jsonl'}")
+        console.print(
+            f"overlay of the grasp frame: {out / 'grasp_overlay.png'}; events: {out / 'events.jsonl'}"
+        )
     return 0 if ok else 1
 
 
@@ -408,22 +494,41 @@ def _rerun_available() -> bool:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="camera → intent → glove: the live loop")
-    p.add_argument("--source", required=True, help="realsense[:SERIAL] | FILE.bag | FILE.db3 | DATASET")
-    p.add_argument("--glove", default="sim", help="serial port, pyserial URL, 'sim' (simulated glove) or 'none' (dry run)")
-    p.add_argument("--dwell", type=float, default=3.0, help="seconds the target must hold before closing")
+    p.add_argument(
+        "--source", required=True, help="realsense[:SERIAL] | FILE.bag | FILE.db3 | DATASET"
+    )
+    p.add_argument(
+        "--glove",
+        default="sim",
+        help="serial port, pyserial URL, 'sim' (simulated glove) or 'none' (dry run)",
+    )
+    p.add_argument(
+        "--dwell", type=float, default=3.0, help="seconds the target must hold before closing"
+    )
     p.add_argument("--reach", type=float, default=0.30, help="metres along the palm ray")
     p.add_argument("--config", type=Path, help="pipeline TOML config")
     p.add_argument("--log", type=Path, help="event log (JSONL)")
-    p.add_argument("--rerun", type=Path, help="write a rerun .rrd recording (needs pointgrasp[viz])")
-    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
-                   help="play recordings at their frame rate (default: live sources only)")
+    p.add_argument(
+        "--rerun", type=Path, help="write a rerun .rrd recording (needs pointgrasp[viz])"
+    )
+    p.add_argument(
+        "--realtime",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="play recordings at their frame rate (default: live sources only)",
+    )
     p.add_argument("--max-frames", type=int)
     p.add_argument("--print-events", action="store_true", help="echo events to stdout")
     p.set_defaults(func=_run_cmd)
     d = sub.add_parser("demo", help="synthetic approach → pipeline → intent → simulated glove")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--seed", type=int, default=3)
-    d.add_argument("--frames", type=int, default=120, help="frames rendered over the approach (timestamps keep real time)")
+    d.add_argument(
+        "--frames",
+        type=int,
+        default=120,
+        help="frames rendered over the approach (timestamps keep real time)",
+    )
     d.add_argument("--dwell", type=float, default=3.0)
     d.add_argument("--reach", type=float, default=0.30)
     d.set_defaults(func=_demo_cmd)
