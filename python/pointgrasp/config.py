@@ -31,7 +31,10 @@ class ConfigError(ValueError):
 @dataclass
 class DepthConfig:
     #: D435 minimum range is ~0.17 m at 848x480; nearer depths are no data.
-    min_depth_m: float = 0.15
+    min_depth_m: float = 0.17
+    #: Objects with points this close to min_depth_m may be cut by the minimum
+    #: range (their near side is missing): they are flagged truncated.
+    truncation_margin_m: float = 0.03
     max_depth_m: float = 1.2
     #: The paper masks the image edges, where D435 depth is least reliable.
     border_px: int = 8
@@ -76,10 +79,10 @@ class ClusterConfig:
     eps_m: float = 0.012
     min_points: int = 6
     #: Clusters with fewer full-resolution points are ignored (a 2 cm marker
-    #: at 0.6 m still has ~1000).
-    min_object_points: int = 100
+    #: at 0.6 m still has ~1000; fragments cut off by the image border have fewer).
+    min_object_points: int = 200
     #: Footprints thinner than this are slivers (edge pixels, shadows), not objects.
-    min_object_extent_m: float = 0.005
+    min_object_extent_m: float = 0.007
     #: Larger footprints are furniture or clutter, not graspable objects.
     max_object_extent_m: float = 0.35
 
@@ -98,9 +101,9 @@ class ShapeConfig:
     fit_iterations: int = 200
     seed: int = 0
     #: A simpler shape wins when its residual is within this factor of the best.
-    simpler_shape_tolerance: float = 1.15
+    simpler_shape_tolerance: float = 1.05
     #: Best residual above this (plus the sensor's sigma) → "irregular".
-    irregular_rms_m: float = 0.003
+    irregular_rms_m: float = 0.004
     #: Fraction of points within fit_threshold_m needed to accept a curved fit.
     min_inlier_fraction: float = 0.5
     #: Box footprints less elongated than this are gripped across the line of sight.

@@ -70,6 +70,21 @@ def chord_length(
     return float(max(0.0, t1 - t0))
 
 
+def _on_clutter(
+    obj: dict[str, Any], clutter: list[dict[str, Any]], wfc: npt.NDArray[np.float64]
+) -> bool:
+    """Whether a detection's centroid lies over a clutter box (``pointgrasp synth``'s
+    trays: ``centre_m`` and ``size_m``, axis-aligned in the world frame)."""
+    c = wfc[:3, :3] @ np.asarray(obj["centroid"], dtype=np.float64) + wfc[:3, 3]
+    for item in clutter:
+        if "centre_m" in item and "size_m" in item:
+            lo = np.asarray(item["centre_m"][:2]) - np.asarray(item["size_m"][:2]) / 2 - 0.01
+            hi = np.asarray(item["centre_m"][:2]) + np.asarray(item["size_m"][:2]) / 2 + 0.01
+            if np.all(c[:2] >= lo) and np.all(c[:2] <= hi):
+                return True
+    return False
+
+
 def _distance_to_polygon(poly: npt.NDArray[np.float64], p: npt.NDArray[np.float64]) -> float:
     best = math.inf
     for a, b in zip(poly, np.roll(poly, -1, axis=0)):
@@ -101,6 +116,9 @@ class Report:
     found_counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     detections: int = 0
     false_positives: int = 0
+    truncated: int = 0
+    clutter_detections: int = 0
+    false_positive_details: list[tuple[str, str, list[float], int]] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         rows: dict[str, Any] = {}
@@ -193,14 +211,31 @@ def evaluate(dataset: Path, results: Path, *, min_visible_px: int = 300) -> Repo
         for obj in det["objects"]:
             report.detections += 1
             iid = _match(obj, inst_img, intr, fr, wfc)
+            if iid is None and _on_clutter(obj, gt.get("clutter", []), wfc):
+                report.clutter_detections += 1  # a real box on the table (a tray), not an error
+                continue
             if iid is None or iid in matched:
                 report.false_positives += 1
+                report.false_positive_details.append(
+                    (
+                        det["frame"],
+                        "duplicate" if iid is not None else "no object",
+                        obj["centroid"],
+                        obj["n_points"],
+                    )
+                )
                 continue
             matched.add(iid)
             if iid not in eligible:
                 continue
+            if obj.get("truncated"):
+                # Flagged as cut: found (counts for recall), but its width is only a
+                # lower bound, so it is reported apart instead of scored.
+                report.found_counts[static[iid]["name"]] += 1
+                report.truncated += 1
+                continue
             report.found_counts[static[iid]["name"]] += 1
-            report.matches.append(_score(obj, static[iid], wfc, cam_pos))
+            report.matches.append(_score(obj, static[iid], wfc, cam_pos, det["frame"]))
     return report
 
 
@@ -237,6 +272,7 @@ def _score(
     static: dict[str, Any],
     wfc: npt.NDArray[np.float64],
     cam_pos: npt.NDArray[np.float64],
+    frame: str,
 ) -> Match:
     r, t = wfc[:3, :3], wfc[:3, 3]
     gp_w = np.asarray(obj["grasp_points"], dtype=np.float64) @ r.T + t
@@ -255,7 +291,7 @@ def _score(
         handle_err = float(obj["width"]) - float(static["handle_world"]["width_m"])
     fp_centre = np.asarray(static["footprint_world"]["centre_m"], dtype=np.float64)
     return Match(
-        frame=str(obj.get("frame", "")),
+        frame=frame,
         name=str(static["name"]),
         category=str(static["category"]),
         distance_m=float(np.linalg.norm(fp_centre - cam_pos)),
@@ -279,6 +315,9 @@ def merge(reports: list[Report]) -> Report:
             out.found_counts[k] += v
         out.detections += r.detections
         out.false_positives += r.false_positives
+        out.truncated += r.truncated
+        out.clutter_detections += r.clutter_detections
+        out.false_positive_details += r.false_positive_details
     return out
 
 
@@ -367,6 +406,10 @@ def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
                     m.shape,
                 ]
             )
+    with (out / "false_positives.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "reason", "centroid", "n_points"])
+        w.writerows(report.false_positive_details)
     try:
         import matplotlib
 

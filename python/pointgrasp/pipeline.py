@@ -476,7 +476,7 @@ class Pipeline:
         edge = cfg.depth.border_px + 2
         if u.min() < edge or v.min() < edge or u.max() >= w - edge or v.max() >= h - edge:
             return True
-        return bool(obj[:, 2].min() < cfg.depth.min_depth_m + 0.01)
+        return bool(obj[:, 2].min() < cfg.depth.min_depth_m + cfg.depth.truncation_margin_m)
 
     def _grasp_from_shape(
         self, pts: F32, plane: F64, box: OrientedBox, lateral: F64
@@ -509,7 +509,7 @@ class Pipeline:
             if best_rms > cfg.irregular_rms_m + 2 * sigma:
                 chosen = None
         if chosen is None:
-            return self._box_grasp("irregular", box, lateral, 0.5)
+            return self._irregular_grasp(pts, box, lateral)
         rms = float(chosen["rms"])  # type: ignore[arg-type]
         confidence = float(chosen["inlier_fraction"]) * math.exp(
             -rms / (cfg.irregular_rms_m + 2 * sigma)
@@ -546,6 +546,23 @@ class Pipeline:
         if fit["shape"] == "sphere":
             return resting and 2 * r <= slack * foot_long
         return resting and 2 * r <= slack * max(foot_short, float(box.extent[2]))
+
+    def _irregular_grasp(
+        self, pts: F32, box: OrientedBox, lateral: F64
+    ) -> tuple[str, F64, F64, float, float]:
+        """No primitive fits: grip across the line of sight (the silhouette gives
+        that width exactly), unless the footprint is clearly elongated, then across
+        its narrow side. The width is the trimmed extent of the points along the
+        chosen axis, measured directly rather than read off a rotated box."""
+        long_m, short_m = float(box.extent[0]), float(box.extent[1])
+        axis = lateral
+        if long_m > self.config.shape.irregular_elongation_ratio * short_m:
+            axis = box.rotation[:, 1] if box.rotation[:, 1] @ lateral >= 0 else -box.rotation[:, 1]
+        t = (pts.astype(np.float64) - box.center) @ axis
+        lo, hi = np.quantile(t, [FOOTPRINT_TRIM, 1 - FOOTPRINT_TRIM])
+        width = float(hi - lo) / (1 - 2 * FOOTPRINT_TRIM)
+        center = np.asarray(box.center, dtype=np.float64) + axis * float(lo + hi) / 2
+        return "irregular", center, axis, width, 0.5
 
     def _box_grasp(
         self, kind: str, box: OrientedBox, lateral: F64, confidence: float
