@@ -68,8 +68,11 @@ class PlaneConfig:
 
 @dataclass
 class PrismConfig:
-    #: Above the RANSAC band's noise; objects lose only their bottom few mm.
-    min_height_m: float = 0.006
+    #: Points lower than max(min_height_m, noise_sigmas * sigma_D435(z)) above the
+    #: table are table: 2.5 mm near the camera (a fork lying flat is ~3-4 mm), more
+    #: far away where the noise grows with z^2.
+    min_height_m: float = 0.0025
+    noise_sigmas: float = 4.0
     max_height_m: float = 0.35
     margin_m: float = 0.0
 

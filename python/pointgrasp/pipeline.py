@@ -247,6 +247,11 @@ class Pipeline:
             max_height=cfg.prism.max_height_m,
             margin=cfg.prism.margin_m,
         )
+        # Range-adaptive floor: near the camera the D435 resolves a fork 3 mm
+        # thick; far away the table's own noise would pass a fixed low bar.
+        n_unit = plane[:3] / np.linalg.norm(plane[:3])
+        h = pts[above].astype(np.float64) @ n_unit + plane[3] / np.linalg.norm(plane[:3])
+        above = above[h >= self._min_height(pts[above, 2])]
         t = lap("crop", t)
         objects: list[ObjectResult] = []
         if len(above) >= cfg.cluster.min_points:
@@ -322,7 +327,7 @@ class Pipeline:
                 continue
             height = roi_pts.astype(np.float64) @ n + d
             band = np.flatnonzero(
-                (height >= cfg.prism.min_height_m) & (height <= cfg.prism.max_height_m)
+                (height >= self._min_height(roi_pts[:, 2])) & (height <= cfg.prism.max_height_m)
             )
             w_roi = u1 - u0 + 1
             k = labels[idx[0]]
@@ -402,10 +407,7 @@ class Pipeline:
             return None
         # A "cluster" no taller than the noise band is table noise (far, grazing
         # table regions), not an object.
-        if (
-            float(box.extent[2])
-            < cfg.prism.min_height_m + 3 * _sigma_m(float(np.median(fit_pts[:, 2]))) + 0.002
-        ):
+        if float(box.extent[2]) < float(self._min_height(np.median(fit_pts[:, 2]))) + 0.0015:
             return None
         centroid = obj.astype(np.float64).mean(axis=0)
         # The hand approaches from the camera: "lateral" is the table-parallel
@@ -466,6 +468,15 @@ class Pipeline:
             confidence,
             truncated,
             pixels=opix,
+        )
+
+    def _min_height(self, z_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Lowest height above the table that counts as an object at range z:
+        ``max(prism.min_height_m, prism.noise_sigmas * sigma(z))``."""
+        p = self.config.prism
+        z = np.asarray(z_m, dtype=np.float64)
+        return np.maximum(
+            p.min_height_m, p.noise_sigmas * z * z * D435_SUBPIXEL_PX / (450.0 * D435_BASELINE_M)
         )
 
     def _truncated(self, obj: F32, opix: npt.NDArray[np.uint32], shape: tuple[int, ...]) -> bool:

@@ -1,0 +1,71 @@
+"""`pointgrasp eval` and the documentation that must track the code."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pointgrasp.cli import main
+from pointgrasp.config import PipelineConfig
+from pointgrasp.evaluate import chord_length
+from pointgrasp.synth import DatasetSpec, generate_dataset
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_chord_length_of_square_and_circle():
+    square = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    assert chord_length(square, [0.5, 0.5], [1, 0]) == pytest.approx(1.0)
+    assert chord_length(square, [0.5, 0.5], [1, 1]) == pytest.approx(math.sqrt(2))
+    assert chord_length(square[::-1], [0.5, 0.25], [0, 1]) == pytest.approx(1.0)
+    assert chord_length(square, [2.0, 2.0], [1, 0]) == 0.0
+    circle = [[math.cos(a), math.sin(a)] for a in np.linspace(0, 2 * math.pi, 720, endpoint=False)]
+    assert chord_length(circle, [0, 0], [0.3, 0.7]) == pytest.approx(2.0, abs=1e-4)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    spec = DatasetSpec(
+        scenes=1,
+        seed=5,
+        objects=("sphere", "box", "lying_cylinder"),
+        sequence="approach",
+        frames=8,
+        resolution=(640, 480),
+    )
+    generate_dataset(out, spec)
+    return next(p for p in sorted(out.iterdir()) if (p / "groundtruth.json").is_file())
+
+
+def test_detect_then_eval_scores_the_synthetic_scene(scene, tmp_path, capsys):
+    res = tmp_path / "r.jsonl"
+    assert main(["detect", str(scene), "--out", str(res)]) == 0
+    assert main(["eval", str(scene), "--results", str(res), "--report", str(tmp_path / "rep")]) == 0
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    allrow = summary["per_object"]["ALL"]
+    assert allrow["recall"] >= 0.9
+    assert allrow["n"] >= 4
+    assert allrow["width_rmse_cm"] < 1.0
+    assert summary["precision"] >= 0.9
+    assert (tmp_path / "rep" / "rmse_per_object.png").stat().st_size > 0
+    assert "per object" in capsys.readouterr().out
+
+
+def test_eval_without_groundtruth_is_a_clear_error(tmp_path, capsys):
+    assert main(["eval", str(tmp_path), "--results", str(tmp_path / "x.jsonl")]) == 2
+    assert "groundtruth.json" in capsys.readouterr().out
+
+
+def test_config_doc_lists_every_key():
+    doc = (ROOT / "docs" / "config.md").read_text()
+    cfg = PipelineConfig()
+    for section in dataclasses.fields(cfg):
+        assert f"[{section.name}]" in doc, section.name
+        for f in dataclasses.fields(getattr(cfg, section.name)):
+            assert f"`{f.name}`" in doc, f"{section.name}.{f.name} missing from docs/config.md"
