@@ -74,6 +74,13 @@ fn get_num_threads() -> PyResult<usize> {
     Ok(pool()?.current_num_threads())
 }
 
+/// (points (N, 3) f32, one u32 index per point).
+type PointsAndIndices<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>);
+/// (plane (4,), inliers, iterations).
+type PlaneOut<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>, usize);
+/// (polygon (H, 2), vertices (H, 3), vertex indices).
+type HullOut<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>);
+
 enum DepthBuf<'py> {
     U16(PyReadonlyArray2<'py, u16>),
     F32(PyReadonlyArray2<'py, f32>),
@@ -98,7 +105,7 @@ fn depth_to_points<'py>(
     max_depth_m: f64,
     border_px: u32,
     stride: u32,
-) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+) -> PyResult<PointsAndIndices<'py>> {
     let arr = depth
         .cast::<PyUntypedArray>()
         .map_err(|_| invalid("depth", "expected a numpy array of shape (H, W)"))?;
@@ -135,7 +142,7 @@ fn voxel_down_sample<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     voxel: f64,
-) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+) -> PyResult<PointsAndIndices<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let out = run(py, || pg_core::voxel::voxel_down_sample(pts, voxel))?;
@@ -157,7 +164,7 @@ fn segment_plane<'py>(
     prior_normal: Option<&Bound<'py, PyAny>>,
     max_angle_deg: f64,
     viewpoint: Option<&Bound<'py, PyAny>>,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>, usize)> {
+) -> PyResult<PlaneOut<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let opts = pg_core::plane::PlaneOptions {
@@ -184,7 +191,7 @@ fn plane_hull<'py>(
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
     indices: Option<&Bound<'py, PyAny>>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)> {
+) -> PyResult<HullOut<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
