@@ -542,21 +542,35 @@ class Pipeline:
 
     @staticmethod
     def _plausible(fit: dict[str, object], plane: F64, box: OrientedBox) -> bool:
-        """Reject curved fits that explain the points but not the object: a huge
-        sphere through a flat face, a cylinder wider than the footprint, a
-        ball or lying cylinder floating above the table (they rest on it)."""
+        """Reject curved fits that explain the points but not the object.
+
+        The visible points' footprint can never be wider than the solid they lie
+        on (a lying cylinder seen from elevation e shows r (1 + sin e) to 2r of
+        its width), and the camera sees at least half of the solid's width
+        across the line of sight: so the solid's diameter must lie between the
+        footprint's extent (minus noise) and ~1.3x it. Balls and lying cylinders
+        rest on the table: their centre is ~r above it. This rejects a huge
+        sphere through a flat face and a "cylinder" fitted to a studded brick.
+        """
         r = float(fit["radius"])  # type: ignore[arg-type]
         foot_long, foot_short = float(box.extent[0]), float(box.extent[1])
-        slack = 1.3
+        over = 1.3  # the solid may be wider than what is seen of it
+        under = 1.1  # ... but not narrower than the seen footprint (noise margin)
+        noise_m = 0.003
         if fit["shape"] == "cylinder" and fit["upright"]:
-            return 2 * r <= slack * foot_long
+            return foot_long <= under * 2 * r + noise_m and 2 * r <= over * foot_long
         n = _unit(plane[:3])
         c = np.asarray(fit["center"], dtype=np.float64)
         center_height = float(c @ n + plane[3] / np.linalg.norm(plane[:3]))
         resting = abs(center_height - r) <= max(0.3 * r, 0.006)
         if fit["shape"] == "sphere":
-            return resting and 2 * r <= slack * foot_long
-        return resting and 2 * r <= slack * max(foot_short, float(box.extent[2]))
+            return resting and foot_long <= under * 2 * r + noise_m and 2 * r <= over * foot_long
+        across = foot_short
+        return (
+            resting
+            and across <= under * 2 * r + noise_m
+            and 2 * r <= over * max(across, float(box.extent[2]))
+        )
 
     def _irregular_grasp(
         self, pts: F32, box: OrientedBox, lateral: F64
