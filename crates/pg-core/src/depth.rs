@@ -2,18 +2,25 @@
 //!
 //! For pixel (u, v) with depth z metres: `x = (u - cx) z / fx`,
 //! `y = (v - cy) z / fy` — Open3D's `PointCloud::create_from_depth_image`
-//! with an identity extrinsic. `u16` depth is divided by `depth_scale` (units
-//! per metre, 1000 for the D435's 1 mm unit); `f32` depth is metres as-is.
-//! Zero, NaN, inf and depths outside `[min_depth_m, max_depth_m]` are "no
-//! data". A border band of `border_px` pixels is dropped (the paper masks the
-//! image edges, where D435 depth is least reliable), and `stride` keeps every
-//! stride-th row and column starting at 0 (Open3D's stride).
+//! with an identity extrinsic, point for point and in the same (row-major)
+//! order. `u16` depth is divided by `depth_scale` (units per metre, 1000 for
+//! the D435's 1 mm unit) in f32, as Open3D does; `f32` depth is metres as-is.
+//! A pixel is "no data" unless `z > 0` and `min_depth_m <= z < max_depth_m`:
+//! zero, NaN and inf never make points, and `max_depth_m` is exclusive like
+//! Open3D's `depth_trunc`. A border band of `border_px` pixels is dropped
+//! (the paper masks the image edges, where D435 depth is least reliable), and
+//! `stride` keeps every stride-th row and column starting at 0 (Open3D's
+//! stride).
 //!
 //! Each point carries its flat pixel index `v * width + u`, so colours and
 //! labels can be looked up afterwards.
 //!
-//! Complexity: O(W H / stride^2), one pass; per-column and per-row ray factors
-//! are precomputed so the inner loop is two multiplies per point.
+//! Complexity: O(W H / stride^2). Per row, the depths and validity flags are
+//! computed in vectorised loops, then a branch-free compaction writes every
+//! pixel's point at the output cursor, which only advances for valid pixels,
+//! so the 30-50 % of invalid pixels in a real frame cost no mispredictions.
+//! Coordinates are computed in f32 from per-column / per-row ray slopes
+//! (relative error ~1e-7, i.e. < 1 um at the D435's range).
 
 use crate::{PgError, Point3, Result};
 
@@ -35,7 +42,14 @@ impl Intrinsics {
     /// [`PgError::InvalidArgument`] for a zero size or a non-finite or
     /// non-positive focal length, or a non-finite principal point.
     pub fn new(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Result<Self> {
-        let intr = Self { width, height, fx, fy, cx, cy };
+        let intr = Self {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+        };
         intr.validate()?;
         Ok(intr)
     }
@@ -48,7 +62,10 @@ impl Intrinsics {
         if self.width == 0 || self.height == 0 {
             return Err(PgError::invalid(
                 "intrinsics",
-                format!("image size must be positive, got {}x{}", self.width, self.height),
+                format!(
+                    "image size must be positive, got {}x{}",
+                    self.width, self.height
+                ),
             ));
         }
         for (name, f) in [("intrinsics.fx", self.fx), ("intrinsics.fy", self.fy)] {
@@ -75,7 +92,7 @@ pub struct DepthOptions {
     pub depth_scale: f64,
     /// Depths below this (metres) are no data.
     pub min_depth_m: f64,
-    /// Depths above this (metres) are no data.
+    /// Depths at or above this (metres) are no data (Open3D's `depth_trunc`).
     pub max_depth_m: f64,
     /// Pixels closer than this to any image edge are dropped.
     pub border_px: u32,
@@ -85,20 +102,32 @@ pub struct DepthOptions {
 
 impl Default for DepthOptions {
     fn default() -> Self {
-        Self { depth_scale: 1000.0, min_depth_m: 0.0, max_depth_m: f64::INFINITY, border_px: 0, stride: 1 }
+        Self {
+            depth_scale: 1000.0,
+            min_depth_m: 0.0,
+            max_depth_m: f64::INFINITY,
+            border_px: 0,
+            stride: 1,
+        }
     }
 }
 
 impl DepthOptions {
     fn validate(&self) -> Result<()> {
         crate::check_positive(self.depth_scale, "depth_scale")?;
-        if !(self.min_depth_m >= 0.0) || self.min_depth_m.is_infinite() {
-            return Err(PgError::invalid("min_depth_m", format!("must be finite and >= 0, got {}", self.min_depth_m)));
+        if !self.min_depth_m.is_finite() || self.min_depth_m < 0.0 {
+            return Err(PgError::invalid(
+                "min_depth_m",
+                format!("must be finite and >= 0, got {}", self.min_depth_m),
+            ));
         }
-        if !(self.max_depth_m > self.min_depth_m) {
+        if self.max_depth_m.partial_cmp(&self.min_depth_m) != Some(std::cmp::Ordering::Greater) {
             return Err(PgError::invalid(
                 "max_depth_m",
-                format!("must be > min_depth_m ({}), got {}", self.min_depth_m, self.max_depth_m),
+                format!(
+                    "must be > min_depth_m ({}), got {}",
+                    self.min_depth_m, self.max_depth_m
+                ),
             ));
         }
         if self.stride == 0 {
@@ -138,47 +167,112 @@ pub struct PixelCloud {
 /// # Errors
 /// [`PgError::Shape`] if the image length is not `width * height`,
 /// [`PgError::InvalidArgument`] for bad intrinsics or options.
-pub fn depth_to_points(depth: DepthImage<'_>, intr: &Intrinsics, opts: &DepthOptions) -> Result<PixelCloud> {
+pub fn depth_to_points(
+    depth: DepthImage<'_>,
+    intr: &Intrinsics,
+    opts: &DepthOptions,
+) -> Result<PixelCloud> {
     intr.validate()?;
     opts.validate()?;
     let (w, h) = (intr.width as usize, intr.height as usize);
     if depth.len() != intr.pixel_count() {
-        return Err(PgError::shape("depth", format!("{h}x{w} pixels (from intrinsics)"), depth.len()));
+        return Err(PgError::shape(
+            "depth",
+            format!("{h}x{w} pixels (from intrinsics)"),
+            depth.len(),
+        ));
     }
     if w > u32::MAX as usize / h.max(1) {
-        return Err(PgError::invalid("intrinsics", "image too large for u32 pixel indices"));
+        return Err(PgError::invalid(
+            "intrinsics",
+            "image too large for u32 pixel indices",
+        ));
     }
     let stride = opts.stride as usize;
     let border = opts.border_px as usize;
-    let (u_lo, u_hi) = (border, w.saturating_sub(border));
-    let (v_lo, v_hi) = (border, h.saturating_sub(border));
-    // Per-column / per-row ray slopes, so each pixel costs two multiplies.
-    let x_of_u: Vec<f64> = (0..w).map(|u| (u as f64 - intr.cx) / intr.fx).collect();
-    let inv_scale = 1.0 / opts.depth_scale;
+    // Columns and rows kept: multiples of the stride inside the border band.
+    let cols: Vec<usize> = (0..w)
+        .step_by(stride)
+        .filter(|&u| u >= border && u + border < w)
+        .collect();
+    let rows: Vec<usize> = (0..h)
+        .step_by(stride)
+        .filter(|&v| v >= border && v + border < h)
+        .collect();
+    // Per-column ray slopes, so each pixel costs two multiplies.
+    let x_of_u: Vec<f32> = cols
+        .iter()
+        .map(|&u| ((u as f64 - intr.cx) / intr.fx) as f32)
+        .collect();
+    let y_of: Vec<f32> = rows
+        .iter()
+        .map(|&v| ((v as f64 - intr.cy) / intr.fy) as f32)
+        .collect();
+    if x_of_u.iter().chain(&y_of).any(|s| !s.is_finite()) {
+        return Err(PgError::invalid(
+            "intrinsics",
+            "ray slopes (u - cx) / fx overflow f32: focal length too small",
+        ));
+    }
+    // `min_depth_m <= z < max_depth_m` is decided in f64 on the f32 depth,
+    // as Open3D compares against its double `depth_trunc`; the same test on
+    // exact f32 limits is identical and vectorises.
+    let (min_z, max_z) = (
+        crate::linalg::f32_at_least(opts.min_depth_m),
+        crate::linalg::f32_at_least(opts.max_depth_m),
+    );
+    let keep = |z: f32| (z > 0.0) & (z >= min_z) & (z < max_z); // false for NaN
 
-    let mut cloud = PixelCloud::default();
-    let keep = |z: f64| z > 0.0 && z >= opts.min_depth_m && z <= opts.max_depth_m; // false for NaN
-    for v in (0..h).step_by(stride) {
-        if v < v_lo || v >= v_hi {
-            continue;
-        }
-        let y_of_v = (v as f64 - intr.cy) / intr.fy;
+    let capacity = rows.len() * cols.len();
+    let mut points: Vec<Point3> = Vec::with_capacity(capacity);
+    let mut pixels: Vec<u32> = Vec::with_capacity(capacity);
+    let (out_points, out_pixels) = (points.spare_capacity_mut(), pixels.spare_capacity_mut());
+    let mut n = 0usize;
+    let scale = opts.depth_scale as f32;
+    let mut z_row = vec![0f32; cols.len()];
+    let mut keep_row = vec![0u8; cols.len()];
+    let contiguous = stride == 1 && cols.first() == Some(&0) && cols.len() == w;
+    for (&v, &y_of_v) in rows.iter().zip(&y_of) {
         let row = v * w;
-        for u in (0..w).step_by(stride) {
-            if u < u_lo || u >= u_hi {
-                continue;
+        // Depths of the row first, in a loop that vectorises (Open3D's f32
+        // division by the scale), then the branch-free compaction.
+        match depth {
+            DepthImage::U16(d) if contiguous => {
+                for (z, &raw) in z_row.iter_mut().zip(&d[row..row + w]) {
+                    *z = f32::from(raw) / scale;
+                }
             }
-            let z = match depth {
-                DepthImage::U16(d) => d[row + u] as f64 * inv_scale,
-                DepthImage::F32(d) => d[row + u] as f64,
-            };
-            if keep(z) {
-                cloud.points.push([(x_of_u[u] * z) as f32, (y_of_v * z) as f32, z as f32]);
-                cloud.pixels.push((row + u) as u32);
+            DepthImage::U16(d) => {
+                for (z, &u) in z_row.iter_mut().zip(&cols) {
+                    *z = f32::from(d[row + u]) / scale;
+                }
             }
+            DepthImage::F32(d) if contiguous => z_row.copy_from_slice(&d[row..row + w]),
+            DepthImage::F32(d) => {
+                for (z, &u) in z_row.iter_mut().zip(&cols) {
+                    *z = d[row + u];
+                }
+            }
+        }
+        for (k, &z) in keep_row.iter_mut().zip(&z_row) {
+            *k = u8::from(keep(z));
+        }
+        // Every pixel's point is written at `n`, which only advances when the
+        // pixel is kept: n <= pixels visited so far < capacity.
+        for i in 0..cols.len() {
+            let z = z_row[i];
+            out_points[n].write([x_of_u[i] * z, y_of_v * z, z]);
+            out_pixels[n].write((row + cols[i]) as u32);
+            n += usize::from(keep_row[i]);
         }
     }
-    Ok(cloud)
+    // SAFETY: slot `j` is written when `n == j` and `n` passes `j` only after
+    // that write, so every slot below `n` (<= capacity) is initialised.
+    unsafe {
+        points.set_len(n);
+        pixels.set_len(n);
+    }
+    Ok(PixelCloud { points, pixels })
 }
 
 #[cfg(test)]
@@ -186,7 +280,15 @@ mod tests {
     use super::*;
 
     fn intr(w: u32, h: u32) -> Intrinsics {
-        Intrinsics::new(w, h, 100.0, 100.0, (w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0).unwrap()
+        Intrinsics::new(
+            w,
+            h,
+            100.0,
+            100.0,
+            (w as f64 - 1.0) / 2.0,
+            (h as f64 - 1.0) / 2.0,
+        )
+        .unwrap()
     }
 
     #[test]
@@ -207,12 +309,36 @@ mod tests {
         let mut d = [0.5f32; 16];
         d[5] = f32::NAN;
         d[6] = 9.0;
-        let opts = DepthOptions { max_depth_m: 2.0, border_px: 1, ..Default::default() };
+        let opts = DepthOptions {
+            max_depth_m: 2.0,
+            border_px: 1,
+            ..Default::default()
+        };
         let c = depth_to_points(DepthImage::F32(&d), &i, &opts).unwrap();
         assert_eq!(c.pixels, vec![9, 10]);
-        let opts = DepthOptions { stride: 2, ..Default::default() };
+        let opts = DepthOptions {
+            stride: 2,
+            ..Default::default()
+        };
         let c = depth_to_points(DepthImage::F32(&d), &i, &opts).unwrap();
         assert_eq!(c.pixels, vec![0, 2, 8, 10]);
+    }
+
+    #[test]
+    fn inf_is_no_data_and_max_depth_is_exclusive() {
+        // Regression: with the default (infinite) max_depth_m an inf depth made a point.
+        let i = intr(4, 1);
+        let d = [f32::INFINITY, 1.0, f32::NEG_INFINITY, 2.0];
+        let c = depth_to_points(DepthImage::F32(&d), &i, &DepthOptions::default()).unwrap();
+        assert_eq!(c.pixels, vec![1, 3]);
+        // Open3D drops z >= depth_trunc: 1000 mm with a 1 m cut is no data.
+        let opts = DepthOptions {
+            max_depth_m: 1.0,
+            ..Default::default()
+        };
+        let c = depth_to_points(DepthImage::U16(&[999, 1000, 1001, 0]), &i, &opts).unwrap();
+        assert_eq!(c.pixels, vec![0]);
+        assert_eq!(c.points[0][2], 999f32 / 1000f32);
     }
 
     #[test]
@@ -224,7 +350,15 @@ mod tests {
         ));
         assert!(Intrinsics::new(2, 2, 0.0, 1.0, 0.0, 0.0).is_err());
         assert!(Intrinsics::new(0, 2, 1.0, 1.0, 0.0, 0.0).is_err());
-        let bad = DepthOptions { stride: 0, ..Default::default() };
+        let bad = DepthOptions {
+            stride: 0,
+            ..Default::default()
+        };
         assert!(depth_to_points(DepthImage::U16(&[1; 4]), &i, &bad).is_err());
+        // Regression: a tiny focal length made ray slopes (and points) infinite.
+        let tiny = Intrinsics::new(2, 2, 1e-30, 1e-30, 1e30, 0.0).unwrap();
+        assert!(
+            depth_to_points(DepthImage::U16(&[1; 4]), &tiny, &DepthOptions::default()).is_err()
+        );
     }
 }

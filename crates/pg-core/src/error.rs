@@ -13,10 +13,18 @@ pub enum PgError {
     InvalidArgument { arg: &'static str, msg: String },
     /// An array has the wrong length or shape.
     #[error("invalid shape for `{arg}`: expected {expected}, got {got}")]
-    Shape { arg: &'static str, expected: String, got: String },
+    Shape {
+        arg: &'static str,
+        expected: String,
+        got: String,
+    },
     /// Fewer points than the algorithm needs.
     #[error("{stage}: too few points ({got}; need at least {need})")]
-    TooFewPoints { stage: &'static str, got: usize, need: usize },
+    TooFewPoints {
+        stage: &'static str,
+        got: usize,
+        need: usize,
+    },
     /// The input is geometrically degenerate (all identical, collinear...).
     #[error("{stage}: degenerate input: {msg}")]
     Degenerate { stage: &'static str, msg: String },
@@ -27,18 +35,35 @@ pub enum PgError {
 
 impl PgError {
     pub(crate) fn invalid(arg: &'static str, msg: impl Into<String>) -> Self {
-        Self::InvalidArgument { arg, msg: msg.into() }
+        Self::InvalidArgument {
+            arg,
+            msg: msg.into(),
+        }
     }
-    pub(crate) fn shape(arg: &'static str, expected: impl Into<String>, got: impl std::fmt::Display) -> Self {
-        Self::Shape { arg, expected: expected.into(), got: got.to_string() }
+    pub(crate) fn shape(
+        arg: &'static str,
+        expected: impl Into<String>,
+        got: impl std::fmt::Display,
+    ) -> Self {
+        Self::Shape {
+            arg,
+            expected: expected.into(),
+            got: got.to_string(),
+        }
     }
     pub(crate) fn too_few(stage: &'static str, got: usize, need: usize) -> Self {
         Self::TooFewPoints { stage, got, need }
     }
     pub(crate) fn degenerate(stage: &'static str, msg: impl Into<String>) -> Self {
-        Self::Degenerate { stage, msg: msg.into() }
+        Self::Degenerate {
+            stage,
+            msg: msg.into(),
+        }
     }
     pub(crate) fn not_found(stage: &'static str, msg: impl Into<String>) -> Self {
-        Self::NotFound { stage, msg: msg.into() }
+        Self::NotFound {
+            stage,
+            msg: msg.into(),
+        }
     }
 }

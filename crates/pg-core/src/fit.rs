@@ -35,9 +35,18 @@ const REFINE_STEPS: usize = 20;
 /// A fitted solid.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Primitive {
-    Sphere { center: [f64; 3], radius: f64 },
+    Sphere {
+        center: [f64; 3],
+        radius: f64,
+    },
     /// `center` is the middle of the axis segment of length `length`.
-    Cylinder { center: [f64; 3], axis: [f64; 3], radius: f64, length: f64, upright: bool },
+    Cylinder {
+        center: [f64; 3],
+        axis: [f64; 3],
+        radius: f64,
+        length: f64,
+        upright: bool,
+    },
     Box(OrientedBox),
 }
 
@@ -62,7 +71,11 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { seed: 0, iterations: 200, threshold: 0.002 }
+        Self {
+            seed: 0,
+            iterations: 200,
+            threshold: 0.002,
+        }
     }
 }
 
@@ -73,8 +86,16 @@ fn v3(v: &Vector3<f64>) -> [f64; 3] {
 /// Distance from `p` to the surface of the solid `prim`.
 pub fn surface_distance(prim: &Primitive, p: &Vector3<f64>) -> f64 {
     match prim {
-        Primitive::Sphere { center, radius } => ((p - Vector3::from(*center)).norm() - radius).abs(),
-        Primitive::Cylinder { center, axis, radius, length, .. } => {
+        Primitive::Sphere { center, radius } => {
+            ((p - Vector3::from(*center)).norm() - radius).abs()
+        }
+        Primitive::Cylinder {
+            center,
+            axis,
+            radius,
+            length,
+            ..
+        } => {
             let a = Vector3::from(*axis);
             let d = p - Vector3::from(*center);
             let t = d.dot(&a).abs();
@@ -88,7 +109,9 @@ pub fn surface_distance(prim: &Primitive, p: &Vector3<f64>) -> f64 {
         }
         Primitive::Box(b) => {
             let d = p - Vector3::from(b.center);
-            let q: Vec<f64> = (0..3).map(|k| d.dot(&b.axis(k)).abs() - b.extent[k] * 0.5).collect();
+            let q: Vec<f64> = (0..3)
+                .map(|k| d.dot(&b.axis(k)).abs() - b.extent[k] * 0.5)
+                .collect();
             if q.iter().all(|&x| x <= 0.0) {
                 -q.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
             } else {
@@ -107,7 +130,11 @@ fn score(prim: Primitive, pts: &[Vector3<f64>], threshold: f64) -> Fit {
         inl += usize::from(d <= threshold);
     }
     let n = pts.len().max(1) as f64;
-    Fit { primitive: prim, rms: (sse / n).sqrt(), inlier_fraction: inl as f64 / n }
+    Fit {
+        primitive: prim,
+        rms: (sse / n).sqrt(),
+        inlier_fraction: inl as f64 / n,
+    }
 }
 
 fn draw(rng: &mut Pcg64, n: usize) -> usize {
@@ -153,7 +180,9 @@ fn refine_sphere(pts: &[Vector3<f64>], mut c: Vector3<f64>, mut r: f64) -> (Vect
             jtj += j * j.transpose();
             jtr += j * res;
         }
-        let Some(step) = jtj.lu().solve(&(-jtr)) else { break };
+        let Some(step) = jtj.lu().solve(&(-jtr)) else {
+            break;
+        };
         c += Vector3::new(step[0], step[1], step[2]);
         r += step[3];
         if step.norm() < 1e-9 {
@@ -175,22 +204,52 @@ pub fn fit_sphere(points: &[Point3], opts: &FitOptions) -> Result<Fit> {
     let mut rng = Pcg64::seed_from_u64(opts.seed);
     let mut best: Option<(usize, Vector3<f64>, f64)> = None;
     for _ in 0..opts.iterations {
-        let s = [draw(&mut rng, all.len()), draw(&mut rng, all.len()), draw(&mut rng, all.len()), draw(&mut rng, all.len())];
-        let Some((c, r)) = sphere_from_4([&all[s[0]], &all[s[1]], &all[s[2]], &all[s[3]]]) else { continue };
-        let count = sub.iter().filter(|p| ((*p - c).norm() - r).abs() <= opts.threshold).count();
+        let s = [
+            draw(&mut rng, all.len()),
+            draw(&mut rng, all.len()),
+            draw(&mut rng, all.len()),
+            draw(&mut rng, all.len()),
+        ];
+        let Some((c, r)) = sphere_from_4([&all[s[0]], &all[s[1]], &all[s[2]], &all[s[3]]]) else {
+            continue;
+        };
+        let count = sub
+            .iter()
+            .filter(|p| ((*p - c).norm() - r).abs() <= opts.threshold)
+            .count();
         if best.as_ref().is_none_or(|b| count > b.0) {
             best = Some((count, c, r));
         }
     }
-    let (_, c, r) = best.ok_or_else(|| PgError::not_found("fit_sphere", "no non-degenerate sample"))?;
-    let inliers: Vec<Vector3<f64>> = all.iter().filter(|p| ((*p - c).norm() - r).abs() <= 2.0 * opts.threshold).copied().collect();
-    let (c, r) = if inliers.len() >= 4 { refine_sphere(&inliers, c, r) } else { (c, r) };
-    Ok(score(Primitive::Sphere { center: v3(&c), radius: r }, &all, opts.threshold))
+    let (_, c, r) =
+        best.ok_or_else(|| PgError::not_found("fit_sphere", "no non-degenerate sample"))?;
+    let inliers: Vec<Vector3<f64>> = all
+        .iter()
+        .filter(|p| ((*p - c).norm() - r).abs() <= 2.0 * opts.threshold)
+        .copied()
+        .collect();
+    let (c, r) = if inliers.len() >= 4 {
+        refine_sphere(&inliers, c, r)
+    } else {
+        (c, r)
+    };
+    Ok(score(
+        Primitive::Sphere {
+            center: v3(&c),
+            radius: r,
+        },
+        &all,
+        opts.threshold,
+    ))
 }
 
 // ---------- circles (cylinders) ----------
 
-fn circle_from_3(a: &Vector2<f64>, b: &Vector2<f64>, c: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
+fn circle_from_3(
+    a: &Vector2<f64>,
+    b: &Vector2<f64>,
+    c: &Vector2<f64>,
+) -> Option<(Vector2<f64>, f64)> {
     let d = 2.0 * (a.x * (b.y - c.y) + b.x * (c.y - a.y) + c.x * (a.y - b.y));
     if d.abs() < 1e-15 {
         return None;
@@ -216,7 +275,9 @@ fn refine_circle(pts: &[Vector2<f64>], mut c: Vector2<f64>, mut r: f64) -> (Vect
             jtj += j * j.transpose();
             jtr += j * (len - r);
         }
-        let Some(step) = jtj.lu().solve(&(-jtr)) else { break };
+        let Some(step) = jtj.lu().solve(&(-jtr)) else {
+            break;
+        };
         c += Vector2::new(step[0], step[1]);
         r += step[2];
         if step.norm() < 1e-9 {
@@ -231,16 +292,33 @@ fn ransac_circle(pts: &[Vector2<f64>], opts: &FitOptions) -> Option<(Vector2<f64
     let mut rng = Pcg64::seed_from_u64(opts.seed);
     let mut best: Option<(usize, Vector2<f64>, f64)> = None;
     for _ in 0..opts.iterations {
-        let (i, j, k) = (draw(&mut rng, pts.len()), draw(&mut rng, pts.len()), draw(&mut rng, pts.len()));
-        let Some((c, r)) = circle_from_3(&pts[i], &pts[j], &pts[k]) else { continue };
-        let count = sub.iter().filter(|p| ((*p - c).norm() - r).abs() <= opts.threshold).count();
+        let (i, j, k) = (
+            draw(&mut rng, pts.len()),
+            draw(&mut rng, pts.len()),
+            draw(&mut rng, pts.len()),
+        );
+        let Some((c, r)) = circle_from_3(&pts[i], &pts[j], &pts[k]) else {
+            continue;
+        };
+        let count = sub
+            .iter()
+            .filter(|p| ((*p - c).norm() - r).abs() <= opts.threshold)
+            .count();
         if best.as_ref().is_none_or(|b| count > b.0) {
             best = Some((count, c, r));
         }
     }
     let (_, c, r) = best?;
-    let inliers: Vec<Vector2<f64>> = pts.iter().filter(|p| ((*p - c).norm() - r).abs() <= 2.0 * opts.threshold).copied().collect();
-    Some(if inliers.len() >= 3 { refine_circle(&inliers, c, r) } else { (c, r) })
+    let inliers: Vec<Vector2<f64>> = pts
+        .iter()
+        .filter(|p| ((*p - c).norm() - r).abs() <= 2.0 * opts.threshold)
+        .copied()
+        .collect();
+    Some(if inliers.len() >= 3 {
+        refine_circle(&inliers, c, r)
+    } else {
+        (c, r)
+    })
 }
 
 fn check(points: &[Point3], need: usize, opts: &FitOptions) -> Result<()> {
@@ -267,13 +345,27 @@ pub fn fit_upright_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptio
     // Top-cap points project inside the circle and would pull it inward:
     // fit the side wall only, unless too little of it is visible.
     let cap_band = (3.0 * opts.threshold).max(0.1 * top);
-    let side: Vec<Vector2<f64>> =
-        points.iter().zip(&heights).filter(|(_, &h)| h < top - cap_band).map(|(p, _)| Vector2::from(f.to_2d(p))).collect();
-    let pts2: Vec<Vector2<f64>> =
-        if side.len() >= 20 { side } else { points.iter().map(|p| Vector2::from(f.to_2d(p))).collect() };
-    let (c, r) = ransac_circle(&pts2, opts).ok_or_else(|| PgError::not_found("fit_upright_cylinder", "no circle"))?;
+    let side: Vec<Vector2<f64>> = points
+        .iter()
+        .zip(&heights)
+        .filter(|(_, &h)| h < top - cap_band)
+        .map(|(p, _)| Vector2::from(f.to_2d(p)))
+        .collect();
+    let pts2: Vec<Vector2<f64>> = if side.len() >= 20 {
+        side
+    } else {
+        points.iter().map(|p| Vector2::from(f.to_2d(p))).collect()
+    };
+    let (c, r) = ransac_circle(&pts2, opts)
+        .ok_or_else(|| PgError::not_found("fit_upright_cylinder", "no circle"))?;
     let centre = f.to_3d([c.x, c.y], top * 0.5);
-    let prim = Primitive::Cylinder { center: v3(&centre), axis: v3(&f.n), radius: r, length: top, upright: true };
+    let prim = Primitive::Cylinder {
+        center: v3(&centre),
+        axis: v3(&f.n),
+        radius: r,
+        length: top,
+        upright: true,
+    };
     let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
     Ok(score(prim, &all, opts.threshold))
 }
@@ -293,7 +385,11 @@ pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions
     // Cross-section coordinates: (along `across`, height above the plane).
     let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
     let t: Vec<f64> = all.iter().map(|p| (p - f.origin).dot(&axis)).collect();
-    let (t0, t1) = t.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let (t0, t1) = t
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     // End-cap points project inside the cross-section circle and would pull
     // it inward: fit the curved wall only, unless too little of it is left.
     let cap_band = (3.0 * opts.threshold).max(0.05 * (t1 - t0));
@@ -308,9 +404,16 @@ pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions
     if sec.len() < 20 {
         sec = section(&|_| true);
     }
-    let (c, r) = ransac_circle(&sec, opts).ok_or_else(|| PgError::not_found("fit_lying_cylinder", "no circle"))?;
+    let (c, r) = ransac_circle(&sec, opts)
+        .ok_or_else(|| PgError::not_found("fit_lying_cylinder", "no circle"))?;
     let centre = f.origin + across * c.x + f.n * c.y + axis * ((t0 + t1) * 0.5);
-    let prim = Primitive::Cylinder { center: v3(&centre), axis: v3(&axis), radius: r, length: t1 - t0, upright: false };
+    let prim = Primitive::Cylinder {
+        center: v3(&centre),
+        axis: v3(&axis),
+        radius: r,
+        length: t1 - t0,
+        upright: false,
+    };
     Ok(score(prim, &all, opts.threshold))
 }
 
@@ -332,11 +435,16 @@ fn footprint_major_axis(points: &[Point3], f: &crate::hull::PlaneFrame) -> Resul
         cvv += dv * dv;
     }
     if cuu + cvv <= 0.0 {
-        return Err(PgError::degenerate("fit_lying_cylinder", "footprint has no extent"));
+        return Err(PgError::degenerate(
+            "fit_lying_cylinder",
+            "footprint has no extent",
+        ));
     }
     // Major eigenvector of the 2x2 covariance, in closed form.
     let angle = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
-    Ok(crate::linalg::canonical_sign(f.u * angle.cos() + f.v * angle.sin()))
+    Ok(crate::linalg::canonical_sign(
+        f.u * angle.cos() + f.v * angle.sin(),
+    ))
 }
 
 /// The plane-aligned minimum-area box, scored like the other primitives.
@@ -375,7 +483,9 @@ mod tests {
     fn sphere_from_half_view() {
         let c = Vector3::new(0.05, 0.1, 0.4);
         let fit = fit_sphere(&sphere_cap(c, 0.033), &FitOptions::default()).unwrap();
-        let Primitive::Sphere { center, radius } = fit.primitive else { panic!() };
+        let Primitive::Sphere { center, radius } = fit.primitive else {
+            panic!()
+        };
         assert!((radius - 0.033).abs() < 1e-5, "{radius}");
         assert!((Vector3::from(center) - c).norm() < 1e-5);
         assert!(fit.rms < 1e-5 && fit.inlier_fraction > 0.99);
@@ -396,19 +506,40 @@ mod tests {
             }
         }
         let fit = fit_lying_cylinder(&pts, &plane, &FitOptions::default()).unwrap();
-        let Primitive::Cylinder { radius, length, .. } = fit.primitive else { panic!() };
+        let Primitive::Cylinder { radius, length, .. } = fit.primitive else {
+            panic!()
+        };
         assert!((radius - r).abs() < 2e-5, "{radius}");
         assert!((length - 0.118).abs() < 1e-3);
         let sphere = fit_sphere(&pts, &FitOptions::default()).unwrap();
-        assert!(sphere.rms > 10.0 * fit.rms, "the cylinder must explain a cylinder better than a sphere");
+        assert!(
+            sphere.rms > 10.0 * fit.rms,
+            "the cylinder must explain a cylinder better than a sphere"
+        );
     }
 
     #[test]
     fn surface_distance_of_box_and_cylinder() {
-        let b = OrientedBox { center: [0.0; 3], extent: [2.0, 2.0, 2.0], rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] };
-        assert!((surface_distance(&Primitive::Box(b), &Vector3::new(0.5, 0.0, 0.0)) - 0.5).abs() < 1e-12);
-        assert!((surface_distance(&Primitive::Box(b), &Vector3::new(2.0, 0.0, 0.0)) - 1.0).abs() < 1e-12);
-        let c = Primitive::Cylinder { center: [0.0; 3], axis: [0.0, 0.0, 1.0], radius: 1.0, length: 2.0, upright: true };
+        let b = OrientedBox {
+            center: [0.0; 3],
+            extent: [2.0, 2.0, 2.0],
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        };
+        assert!(
+            (surface_distance(&Primitive::Box(b), &Vector3::new(0.5, 0.0, 0.0)) - 0.5).abs()
+                < 1e-12
+        );
+        assert!(
+            (surface_distance(&Primitive::Box(b), &Vector3::new(2.0, 0.0, 0.0)) - 1.0).abs()
+                < 1e-12
+        );
+        let c = Primitive::Cylinder {
+            center: [0.0; 3],
+            axis: [0.0, 0.0, 1.0],
+            radius: 1.0,
+            length: 2.0,
+            upright: true,
+        };
         assert!((surface_distance(&c, &Vector3::new(0.0, 0.0, 0.5)) - 0.5).abs() < 1e-12);
         assert!((surface_distance(&c, &Vector3::new(3.0, 0.0, 0.0)) - 2.0).abs() < 1e-12);
     }

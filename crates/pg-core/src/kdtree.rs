@@ -13,8 +13,16 @@ const LEAF: usize = 12;
 
 #[derive(Debug, Clone)]
 enum Node {
-    Leaf { start: u32, end: u32 },
-    Split { axis: u8, value: f32, left: u32, right: u32 },
+    Leaf {
+        start: u32,
+        end: u32,
+    },
+    Split {
+        axis: u8,
+        value: f32,
+        left: u32,
+        right: u32,
+    },
 }
 
 /// Exact kNN index over a borrowed cloud.
@@ -28,7 +36,11 @@ pub struct KdTree<'a> {
 impl<'a> KdTree<'a> {
     /// Index `points` (assumed finite).
     pub fn new(points: &'a [Point3]) -> Self {
-        let mut tree = Self { points, order: (0..points.len() as u32).collect(), nodes: Vec::new() };
+        let mut tree = Self {
+            points,
+            order: (0..points.len() as u32).collect(),
+            nodes: Vec::new(),
+        };
         if !points.is_empty() {
             tree.build(0, points.len());
         }
@@ -38,7 +50,10 @@ impl<'a> KdTree<'a> {
     fn build(&mut self, start: usize, end: usize) -> u32 {
         let id = self.nodes.len() as u32;
         if end - start <= LEAF {
-            self.nodes.push(Node::Leaf { start: start as u32, end: end as u32 });
+            self.nodes.push(Node::Leaf {
+                start: start as u32,
+                end: end as u32,
+            });
             return id;
         }
         let mut lo = [f32::INFINITY; 3];
@@ -50,16 +65,29 @@ impl<'a> KdTree<'a> {
                 hi[k] = hi[k].max(p[k]);
             }
         }
-        let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap_or(0);
+        let axis = (0..3)
+            .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+            .unwrap_or(0);
         let mid = start + (end - start) / 2;
         let pts = self.points;
-        self.order[start..end]
-            .select_nth_unstable_by(mid - start, |&a, &b| pts[a as usize][axis].total_cmp(&pts[b as usize][axis]));
+        self.order[start..end].select_nth_unstable_by(mid - start, |&a, &b| {
+            pts[a as usize][axis].total_cmp(&pts[b as usize][axis])
+        });
         let value = pts[self.order[mid] as usize][axis];
-        self.nodes.push(Node::Split { axis: axis as u8, value, left: 0, right: 0 });
+        self.nodes.push(Node::Split {
+            axis: axis as u8,
+            value,
+            left: 0,
+            right: 0,
+        });
         let left = self.build(start, mid);
         let right = self.build(mid, end);
-        self.nodes[id as usize] = Node::Split { axis: axis as u8, value, left, right };
+        self.nodes[id as usize] = Node::Split {
+            axis: axis as u8,
+            value,
+            left,
+            right,
+        };
         id
     }
 
@@ -78,7 +106,9 @@ impl<'a> KdTree<'a> {
             Node::Leaf { start, end } => {
                 for &i in &self.order[start as usize..end as usize] {
                     let p = &self.points[i as usize];
-                    let d = (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum::<f64>();
+                    let d = (0..3)
+                        .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
+                        .sum::<f64>();
                     if best.len() < k || d < best[best.len() - 1].0 {
                         let pos = best.partition_point(|&(bd, _)| bd <= d);
                         best.insert(pos, (d, i));
@@ -86,9 +116,18 @@ impl<'a> KdTree<'a> {
                     }
                 }
             }
-            Node::Split { axis, value, left, right } => {
+            Node::Split {
+                axis,
+                value,
+                left,
+                right,
+            } => {
                 let diff = q[axis as usize] as f64 - value as f64;
-                let (near, far) = if diff < 0.0 { (left, right) } else { (right, left) };
+                let (near, far) = if diff < 0.0 {
+                    (left, right)
+                } else {
+                    (right, left)
+                };
                 self.search(near, q, k, best);
                 if best.len() < k || diff * diff < best[best.len() - 1].0 {
                     self.search(far, q, k, best);
@@ -109,7 +148,9 @@ mod tests {
             .map(|_| {
                 let mut c = [0f32; 3];
                 for v in &mut c {
-                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
                     *v = (s >> 40) as f32 / (1u64 << 24) as f32;
                 }
                 c
@@ -119,8 +160,10 @@ mod tests {
         let mut out = Vec::new();
         for q in pts.iter().step_by(17) {
             tree.knn(q, 9, &mut out);
-            let mut brute: Vec<f64> =
-                pts.iter().map(|p| (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum()).collect();
+            let mut brute: Vec<f64> = pts
+                .iter()
+                .map(|p| (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum())
+                .collect();
             brute.sort_by(f64::total_cmp);
             let got: Vec<f64> = out.iter().map(|x| x.0).collect();
             assert_eq!(got, brute[..9].to_vec());

@@ -21,8 +21,8 @@
 
 pub mod cluster;
 pub mod depth;
-pub mod fit;
 pub mod error;
+pub mod fit;
 pub mod grid;
 pub mod hull;
 pub mod kdtree;
@@ -47,11 +47,13 @@ pub type Point3 = [f32; 3];
 /// # Errors
 /// [`PgError::Shape`] when the length is not a multiple of three.
 pub fn as_points<'a>(flat: &'a [f32], arg: &'static str) -> Result<&'a [Point3]> {
-    let (points, rest) = flat.as_chunks::<3>();
-    if !rest.is_empty() {
+    if flat.len() % 3 != 0 {
         return Err(PgError::shape(arg, "a length divisible by 3", flat.len()));
     }
-    Ok(points)
+    // SAFETY: `[f32; 3]` has the size of three `f32` and the alignment of one,
+    // so `3n` contiguous `f32` are `n` points at the same address; the borrow
+    // keeps `flat`'s lifetime. (`<[T]>::as_chunks` does this safely from Rust 1.88.)
+    Ok(unsafe { std::slice::from_raw_parts(flat.as_ptr().cast::<Point3>(), flat.len() / 3) })
 }
 
 /// Check that every coordinate is finite; NaN or inf would poison every
@@ -60,6 +62,16 @@ pub fn as_points<'a>(flat: &'a [f32], arg: &'static str) -> Result<&'a [Point3]>
 /// # Errors
 /// [`PgError::InvalidArgument`] naming `arg` and the first bad point.
 pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
+    // Fast path: OR of "exponent all ones" over every coordinate, branch-free
+    // so it vectorises; only a bad cloud pays for the search below.
+    const EXP: u32 = 0x7f80_0000;
+    let bad = points
+        .as_flattened()
+        .iter()
+        .fold(0u32, |acc, c| acc | u32::from(c.to_bits() & EXP == EXP));
+    if bad == 0 {
+        return Ok(());
+    }
     match points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         None => Ok(()),
         Some(i) => Err(PgError::invalid(
@@ -77,6 +89,9 @@ pub fn check_positive(value: f64, arg: &'static str) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(PgError::invalid(arg, format!("must be finite and > 0, got {value}")))
+        Err(PgError::invalid(
+            arg,
+            format!("must be finite and > 0, got {value}"),
+        ))
     }
 }

@@ -1,6 +1,8 @@
 //! Small numeric helpers shared by the stages: f64 accumulation of point
-//! moments, a bounded symmetric eigen-solver, plane bases and a fast hasher
-//! for integer cell keys.
+//! moments, a bounded symmetric eigen-solver, plane bases, a fast hasher for
+//! integer cell keys, a vectorised bounds-and-finiteness pass, and exact
+//! float helpers (`floor` without libm, f32 neighbours, the f32 threshold
+//! equivalent to an f64 comparison).
 
 use crate::{PgError, Point3, Result};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -30,6 +32,49 @@ where
     Some((mean, cov / n as f64, n))
 }
 
+/// Axis-aligned bounds `(min, max)` of a cloud, or `None` when it is empty or
+/// has a non-finite coordinate (the caller then asks
+/// [`crate::check_finite`] for the message). One pass that replaces a
+/// separate finiteness check. The flat buffer is read four points (12
+/// floats) at a time into 12 independent lanes with branch-free `<` selects,
+/// which vectorises (`f32::min` chains over `[f32; 3]` do not). NaN never
+/// wins a `<` select, so it is flagged per lane (`c != c`); an infinity
+/// shows up in the bounds themselves.
+pub(crate) fn bounds(points: &[Point3]) -> Option<(Point3, Point3)> {
+    if points.is_empty() {
+        return None;
+    }
+    let flat = points.as_flattened();
+    let quads = flat.chunks_exact(12);
+    let tail = quads.remainder();
+    let mut lo = [f32::INFINITY; 12];
+    let mut hi = [f32::NEG_INFINITY; 12];
+    let mut nan = [0u32; 12];
+    for quad in quads {
+        for k in 0..12 {
+            let c = quad[k];
+            lo[k] = if c < lo[k] { c } else { lo[k] };
+            hi[k] = if c > hi[k] { c } else { hi[k] };
+            #[allow(clippy::eq_op)] // the NaN test
+            let is_nan = c != c;
+            nan[k] |= u32::from(is_nan);
+        }
+    }
+    let mut out = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for k in 0..12 {
+        out.0[k % 3] = out.0[k % 3].min(lo[k]);
+        out.1[k % 3] = out.1[k % 3].max(hi[k]);
+    }
+    let mut any_nan = nan.iter().any(|&f| f != 0);
+    for (k, &c) in tail.iter().enumerate() {
+        out.0[k % 3] = out.0[k % 3].min(c);
+        out.1[k % 3] = out.1[k % 3].max(c);
+        any_nan |= c.is_nan();
+    }
+    let finite = out.0.iter().chain(&out.1).all(|c| c.is_finite());
+    (finite && !any_nan).then_some(out)
+}
+
 #[inline]
 pub(crate) fn to_f64(p: &Point3) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
@@ -37,13 +82,20 @@ pub(crate) fn to_f64(p: &Point3) -> Vector3<f64> {
 
 /// Eigen-decomposition of a symmetric 3x3 matrix with eigenvalues sorted in
 /// descending order; columns of the returned matrix are the eigenvectors.
-pub(crate) fn sorted_eigen(m: &Matrix3<f64>, stage: &'static str) -> Result<(Vector3<f64>, Matrix3<f64>)> {
+pub(crate) fn sorted_eigen(
+    m: &Matrix3<f64>,
+    stage: &'static str,
+) -> Result<(Vector3<f64>, Matrix3<f64>)> {
     let scale = m.amax().max(f64::MIN_POSITIVE);
     let eig = SymmetricEigen::try_new(*m, f64::EPSILON * scale, 200)
         .ok_or_else(|| PgError::degenerate(stage, "eigen-decomposition did not converge"))?;
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let values = Vector3::new(eig.eigenvalues[order[0]], eig.eigenvalues[order[1]], eig.eigenvalues[order[2]]);
+    let values = Vector3::new(
+        eig.eigenvalues[order[0]],
+        eig.eigenvalues[order[1]],
+        eig.eigenvalues[order[2]],
+    );
     let vectors = Matrix3::from_columns(&[
         eig.eigenvectors.column(order[0]).into_owned(),
         eig.eigenvectors.column(order[1]).into_owned(),
@@ -84,16 +136,22 @@ pub(crate) fn plane_basis(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     (u, v)
 }
 
-/// FxHash-style multiplicative hasher for integer keys: the std SipHash is
-/// several times slower for the millions of cell lookups a frame needs, and
-/// keys here are not attacker-controlled.
+/// Multiplicative hasher for integer cell keys: the std SipHash is several
+/// times slower for the millions of cell lookups a frame needs, and keys
+/// here are not attacker-controlled.
+///
+/// `finish` folds the high half of a 64x64 -> 128-bit product into the low
+/// half. A plain multiply (FxHash) leaves the low bits depending only on the
+/// key's low bits, and hashbrown picks buckets from the low bits: with
+/// [`pack_cell`] keys (z in the low bits) every cell of a z-slab collided,
+/// which made voxel down-sampling of a frame take 35 ms instead of ~1 ms.
 #[derive(Default, Clone, Copy, Debug)]
 pub(crate) struct CellHasher(u64);
 
 impl std::hash::Hasher for CellHasher {
     #[inline]
     fn finish(&self) -> u64 {
-        self.0
+        fold_mul(self.0, 0x9E37_79B9_7F4A_7C15)
     }
     #[inline]
     fn write(&mut self, bytes: &[u8]) {
@@ -107,15 +165,154 @@ impl std::hash::Hasher for CellHasher {
     }
 }
 
-pub(crate) type CellMap<V> = std::collections::HashMap<u64, V, std::hash::BuildHasherDefault<CellHasher>>;
+/// High and low halves of the 128-bit product, xor-ed: every output bit
+/// depends on every input bit.
+#[inline]
+pub(crate) fn fold_mul(a: u64, b: u64) -> u64 {
+    let p = a as u128 * b as u128;
+    (p as u64) ^ ((p >> 64) as u64)
+}
+
+/// `floor(x)` as an integer without a libm call (the x86-64 baseline has no
+/// SSE4.1 `roundsd`, so `f64::floor` is a function call). Exact for
+/// |x| < 2^52; saturates beyond (like `as i64`), NaN gives 0.
+#[inline]
+pub(crate) fn floor_i64(x: f64) -> i64 {
+    let t = x as i64; // truncates toward zero, saturating
+    t.saturating_sub(i64::from((t as f64) > x))
+}
+
+/// The next f32 up (finite input), without `f32::next_up` (Rust 1.86).
+pub(crate) fn next_up(x: f32) -> f32 {
+    match x.to_bits() {
+        0x8000_0000 | 0 => f32::from_bits(1), // -0, +0 -> smallest positive
+        b if x > 0.0 => f32::from_bits(b + 1),
+        b => f32::from_bits(b - 1),
+    }
+}
+
+/// The next f32 down (finite input).
+pub(crate) fn next_down(x: f32) -> f32 {
+    -next_up(-x)
+}
+
+/// The smallest f32 `v` with `f64::from(v) >= x`, so that `z >= x` (f64) is
+/// `z >= v` (f32) for every f32 `z`; +inf for +inf.
+pub(crate) fn f32_at_least(x: f64) -> f32 {
+    if x.is_infinite() || x.is_nan() {
+        return x as f32;
+    }
+    let mut v = x as f32;
+    if v.is_infinite() {
+        return v;
+    }
+    while f64::from(v) < x {
+        v = next_up(v);
+    }
+    while f64::from(next_down(v)) >= x {
+        v = next_down(v);
+    }
+    v
+}
+
+pub(crate) type CellMap<V> =
+    std::collections::HashMap<u64, V, std::hash::BuildHasherDefault<CellHasher>>;
 
 /// Pack three signed cell coordinates into one key (21 bits each, biased).
 #[inline]
 pub(crate) fn pack_cell(ix: i64, iy: i64, iz: i64) -> u64 {
     const BIAS: i64 = 1 << 20;
     const MASK: u64 = (1 << 21) - 1;
-    (((ix + BIAS) as u64 & MASK) << 42) | (((iy + BIAS) as u64 & MASK) << 21) | ((iz + BIAS) as u64 & MASK)
+    (((ix + BIAS) as u64 & MASK) << 42)
+        | (((iy + BIAS) as u64 & MASK) << 21)
+        | ((iz + BIAS) as u64 & MASK)
 }
 
 /// Largest |cell coordinate| that [`pack_cell`] represents without wrapping.
 pub(crate) const MAX_CELL: i64 = (1 << 20) - 2;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_matches_std() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.000_001,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+            4.5e15,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+        assert_eq!(floor_i64(-1e30), i64::MIN);
+        assert_eq!(floor_i64(1e30), i64::MAX);
+        assert_eq!(floor_i64(f64::NAN), 0);
+    }
+
+    #[test]
+    fn bounds_and_non_finite_anywhere() {
+        let mut pts: Vec<Point3> = (0..13)
+            .map(|i| [i as f32, -(i as f32), 0.5 * i as f32])
+            .collect();
+        assert_eq!(bounds(&pts), Some(([0.0, -12.0, 0.0], [12.0, 0.0, 6.0])));
+        assert_eq!(bounds(&[]), None);
+        for i in [0, 5, 12] {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                let keep = pts[i];
+                pts[i][i % 3] = bad;
+                assert_eq!(bounds(&pts), None, "point {i} = {bad}");
+                pts[i] = keep;
+            }
+        }
+    }
+
+    #[test]
+    fn f32_thresholds_match_f64_comparisons() {
+        for x in [
+            0.0,
+            0.45,
+            1.0,
+            1.0 + 1e-12,
+            1e-40,
+            -0.3,
+            3.4e38,
+            1e39,
+            f64::INFINITY,
+        ] {
+            let v = f32_at_least(x);
+            assert!(f64::from(v) >= x, "{x}");
+            assert!(
+                f64::from(next_down(v)) < x || v == f32::NEG_INFINITY,
+                "{x}: {v} not the smallest"
+            );
+        }
+        assert_eq!(next_up(0.0), f32::from_bits(1));
+        assert_eq!(next_up(-1.0), -1.0 + f32::EPSILON / 2.0);
+        assert_eq!(next_down(1.0), 1.0 - f32::EPSILON / 2.0);
+    }
+
+    #[test]
+    fn cell_hash_spreads_low_bits() {
+        // Regression: keys differing only in x/y (high bits) all hashed to the
+        // same low bits, i.e. one hashbrown probe chain per z slab.
+        use std::hash::{BuildHasher, BuildHasherDefault};
+        let b = BuildHasherDefault::<CellHasher>::default();
+        let low: std::collections::HashSet<u64> = (0..64)
+            .flat_map(|x| (0..64).map(move |y| pack_cell(x, y, 7)))
+            .map(|k| b.hash_one(k) & 0xfff)
+            .collect();
+        assert!(
+            low.len() > 2000,
+            "{} distinct low-12-bit hashes of 4096 keys",
+            low.len()
+        );
+    }
+}

@@ -42,7 +42,11 @@ pub struct OrientedBox {
 impl OrientedBox {
     /// Axis `k` as a vector.
     pub fn axis(&self, k: usize) -> Vector3<f64> {
-        Vector3::new(self.rotation[0][k], self.rotation[1][k], self.rotation[2][k])
+        Vector3::new(
+            self.rotation[0][k],
+            self.rotation[1][k],
+            self.rotation[2][k],
+        )
     }
 }
 
@@ -52,7 +56,11 @@ fn v3(v: &Vector3<f64>) -> [f64; 3] {
 
 fn rows_from_columns(c: [Vector3<f64>; 3]) -> [[f64; 3]; 3] {
     let m = Matrix3::from_columns(&c);
-    [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]]
+    [
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ]
 }
 
 /// PCA of `points` (see the module doc).
@@ -98,8 +106,15 @@ pub fn pca_box(points: &[Point3]) -> Result<OrientedBox> {
             hi[k] = hi[k].max(t);
         }
     }
-    let mid = c + (0..3).map(|k| axes[k] * (lo[k] + hi[k]) * 0.5).fold(Vector3::zeros(), |a, b| a + b);
-    Ok(OrientedBox { center: v3(&mid), extent: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]], rotation: rows_from_columns(axes) })
+    let mid = c
+        + (0..3)
+            .map(|k| axes[k] * (lo[k] + hi[k]) * 0.5)
+            .fold(Vector3::zeros(), |a, b| a + b);
+    Ok(OrientedBox {
+        center: v3(&mid),
+        extent: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+        rotation: rows_from_columns(axes),
+    })
 }
 
 /// Minimum-area enclosing rectangle of a convex CCW polygon: (angle of the
@@ -175,12 +190,19 @@ pub fn plane_aligned_box(points: &[Point3], plane: &[f64; 4]) -> Result<Oriented
         std::mem::swap(&mut len_u, &mut len_v);
         dir_u = [-u[1], u[0]];
     }
-    let top = points.iter().map(|p| frame.height(p)).fold(0.0f64, f64::max);
+    let top = points
+        .iter()
+        .map(|p| frame.height(p))
+        .fold(0.0f64, f64::max);
     let ax0 = canonical_sign(frame.u * dir_u[0] + frame.v * dir_u[1]);
     let ax2 = frame.n;
     let ax1 = ax2.cross(&ax0);
     let c = frame.to_3d(centre, top * 0.5);
-    Ok(OrientedBox { center: v3(&c), extent: [len_u, len_v, top], rotation: rows_from_columns([ax0, ax1, ax2]) })
+    Ok(OrientedBox {
+        center: v3(&c),
+        extent: [len_u, len_v, top],
+        rotation: rows_from_columns([ax0, ax1, ax2]),
+    })
 }
 
 #[cfg(test)]
@@ -193,8 +215,16 @@ mod tests {
         for i in 0..=20 {
             for j in 0..=10 {
                 for k in 0..=4 {
-                    let (x, y, z) = (i as f64 * 0.01 - 0.1, j as f64 * 0.01 - 0.05, k as f64 * 0.01);
-                    pts.push([(c * x - s * y) as f32, (s * x + c * y) as f32, (1.0 - z) as f32]);
+                    let (x, y, z) = (
+                        i as f64 * 0.01 - 0.1,
+                        j as f64 * 0.01 - 0.05,
+                        k as f64 * 0.01,
+                    );
+                    pts.push([
+                        (c * x - s * y) as f32,
+                        (s * x + c * y) as f32,
+                        (1.0 - z) as f32,
+                    ]);
                 }
             }
         }
@@ -205,7 +235,11 @@ mod tests {
     fn pca_frame_is_right_handed_and_sorted() {
         let p = pca(&rotated_box_cloud()).unwrap();
         assert!(p.eigenvalues[0] >= p.eigenvalues[1] && p.eigenvalues[1] >= p.eigenvalues[2]);
-        let a: Vec<Vector3<f64>> = p.axes.iter().map(|a| Vector3::new(a[0], a[1], a[2])).collect();
+        let a: Vec<Vector3<f64>> = p
+            .axes
+            .iter()
+            .map(|a| Vector3::new(a[0], a[1], a[2]))
+            .collect();
         assert!((a[0].cross(&a[1]) - a[2]).norm() < 1e-12);
         assert!((a[0].dot(&a[1])).abs() < 1e-12);
         assert!(pca(&[[1.0; 3]; 4]).is_err());
@@ -215,7 +249,11 @@ mod tests {
     fn boxes_recover_extents() {
         let pts = rotated_box_cloud();
         let b = pca_box(&pts).unwrap();
-        assert!((b.extent[0] - 0.2).abs() < 1e-5 && (b.extent[1] - 0.1).abs() < 1e-5 && (b.extent[2] - 0.04).abs() < 1e-5);
+        assert!(
+            (b.extent[0] - 0.2).abs() < 1e-5
+                && (b.extent[1] - 0.1).abs() < 1e-5
+                && (b.extent[2] - 0.04).abs() < 1e-5
+        );
         let pb = plane_aligned_box(&pts, &[0.0, 0.0, -1.0, 1.0]).unwrap();
         assert!((pb.extent[0] - 0.2).abs() < 1e-5, "{:?}", pb.extent);
         assert!((pb.extent[1] - 0.1).abs() < 1e-5);

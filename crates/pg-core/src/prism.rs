@@ -11,7 +11,10 @@
 //! [`crate::hull::plane_frame`] — what [`crate::hull::plane_hull`] returns.
 //!
 //! Complexity: O(N) height tests, O(N_above · H) polygon tests for the points
-//! that pass the height test (most table points fail it first).
+//! that pass the height test (most table points fail it first). The height
+//! test runs first in f32 against a band widened by a bound on the f32
+//! error; only points inside that band (the objects, and points within
+//! micrometres of a limit) are decided in f64, so the result is the f64 one.
 
 use crate::hull::{plane_frame, PlaneFrame};
 use crate::{PgError, Point3, Result};
@@ -30,25 +33,45 @@ pub struct PrismOptions {
 /// [`PgError::InvalidArgument`] for a bad plane, fewer than 3 polygon
 /// vertices, a non-convex or clockwise polygon, `min_height > max_height`,
 /// non-finite values.
-pub fn prism_crop(points: &[Point3], plane: &[f64; 4], polygon: &[[f64; 2]], opts: &PrismOptions) -> Result<Vec<u32>> {
+pub fn prism_crop(
+    points: &[Point3],
+    plane: &[f64; 4],
+    polygon: &[[f64; 2]],
+    opts: &PrismOptions,
+) -> Result<Vec<u32>> {
     let frame = plane_frame(plane)?;
     check_options(opts)?;
     let edges = edge_lines(polygon, opts.margin)?;
     crate::check_finite(points, "points")?;
-    Ok(points
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| inside(&frame, &edges, p, opts))
-        .map(|(i, _)| i as u32)
-        .collect())
+    let [nx, ny, nz] = [frame.n.x as f32, frame.n.y as f32, frame.n.z as f32];
+    let d = frame.d as f32;
+    let (lo_h, hi_h) = (opts.min_height as f32, opts.max_height as f32);
+    // |h_f32 - h| is a few ulps of |n_x x| + |n_y y| + |n_z z| + |d| (|n| = 1,
+    // plus the f32 rounding of n, d and the limits); 16 ulps is safe.
+    let (ulps, d_abs) = (16.0 * f32::EPSILON, d.abs() + lo_h.abs().max(hi_h.abs()));
+    let mut out = Vec::new();
+    for (i, p) in points.iter().enumerate() {
+        let h = nx * p[0] + ny * p[1] + nz * p[2] + d;
+        let guard = ulps * (p[0].abs() + p[1].abs() + p[2].abs() + d_abs);
+        if h + guard >= lo_h && h - guard <= hi_h && inside(&frame, &edges, p, opts) {
+            out.push(i as u32);
+        }
+    }
+    Ok(out)
 }
 
 fn check_options(opts: &PrismOptions) -> Result<()> {
     if !(opts.min_height.is_finite() && opts.max_height.is_finite() && opts.margin.is_finite()) {
-        return Err(PgError::invalid("min_height/max_height/margin", "must be finite"));
+        return Err(PgError::invalid(
+            "min_height/max_height/margin",
+            "must be finite",
+        ));
     }
     if opts.min_height > opts.max_height {
-        return Err(PgError::invalid("min_height", format!("{} > max_height {}", opts.min_height, opts.max_height)));
+        return Err(PgError::invalid(
+            "min_height",
+            format!("{} > max_height {}", opts.min_height, opts.max_height),
+        ));
     }
     Ok(())
 }
@@ -59,7 +82,10 @@ fn edge_lines(polygon: &[[f64; 2]], margin: f64) -> Result<Vec<[f64; 3]>> {
     if polygon.len() < 3 {
         return Err(PgError::too_few("prism polygon", polygon.len(), 3));
     }
-    if polygon.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+    if polygon
+        .iter()
+        .any(|p| !(p[0].is_finite() && p[1].is_finite()))
+    {
         return Err(PgError::invalid("polygon", "non-finite vertex"));
     }
     let n = polygon.len();
@@ -79,7 +105,10 @@ fn edge_lines(polygon: &[[f64; 2]], margin: f64) -> Result<Vec<[f64; 3]>> {
         let (a, b, c) = (polygon[i], polygon[(i + 1) % n], polygon[(i + 2) % n]);
         let turn = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
         if turn < 0.0 {
-            return Err(PgError::invalid("polygon", "must be convex and counter-clockwise (as plane_hull returns it)"));
+            return Err(PgError::invalid(
+                "polygon",
+                "must be convex and counter-clockwise (as plane_hull returns it)",
+            ));
         }
     }
     Ok(lines)
@@ -104,16 +133,34 @@ mod tests {
         // Table z = 1 facing the camera at the origin: normal (0,0,-1), d = 1.
         let plane = [0.0, 0.0, -1.0, 1.0];
         let f = plane_frame(&plane).unwrap();
-        let corners: Vec<[f64; 2]> = [[-0.2f32, -0.2, 1.0], [0.2, -0.2, 1.0], [0.2, 0.2, 1.0], [-0.2, 0.2, 1.0]]
-            .iter()
-            .map(|p| f.to_2d(p))
-            .collect();
+        let corners: Vec<[f64; 2]> = [
+            [-0.2f32, -0.2, 1.0],
+            [0.2, -0.2, 1.0],
+            [0.2, 0.2, 1.0],
+            [-0.2, 0.2, 1.0],
+        ]
+        .iter()
+        .map(|p| f.to_2d(p))
+        .collect();
         let hull = crate::hull::convex_hull_2d(&corners).unwrap();
         let poly: Vec<[f64; 2]> = hull.iter().map(|&i| corners[i]).collect();
-        let pts = [[0.0, 0.0, 0.95], [0.0, 0.0, 1.0], [0.3, 0.0, 0.95], [0.0, 0.0, 0.5], [0.21, 0.0, 0.95]];
-        let opts = PrismOptions { min_height: 0.01, max_height: 0.3, margin: 0.0 };
+        let pts = [
+            [0.0, 0.0, 0.95],
+            [0.0, 0.0, 1.0],
+            [0.3, 0.0, 0.95],
+            [0.0, 0.0, 0.5],
+            [0.21, 0.0, 0.95],
+        ];
+        let opts = PrismOptions {
+            min_height: 0.01,
+            max_height: 0.3,
+            margin: 0.0,
+        };
         assert_eq!(prism_crop(&pts, &plane, &poly, &opts).unwrap(), vec![0]);
-        let opts = PrismOptions { margin: 0.02, ..opts };
+        let opts = PrismOptions {
+            margin: 0.02,
+            ..opts
+        };
         assert_eq!(prism_crop(&pts, &plane, &poly, &opts).unwrap(), vec![0, 4]);
         let cw: Vec<[f64; 2]> = poly.iter().rev().copied().collect();
         assert!(prism_crop(&pts, &plane, &cw, &opts).is_err());

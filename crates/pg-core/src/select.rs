@@ -40,7 +40,9 @@ pub fn points_near(reference: &[Point3], queries: &[Point3], radius: f64) -> Res
     // Two padding cells on each side: a query in the outer one is >= radius
     // from every reference point, and one in the inner one has all 27
     // neighbour cells inside the grid.
-    let dims: Vec<usize> = (0..3).map(|k| ((hi[k] - lo[k]) / radius).floor() as usize + 5).collect();
+    let dims: Vec<usize> = (0..3)
+        .map(|k| ((hi[k] - lo[k]) / radius).floor() as usize + 5)
+        .collect();
     let n_cells = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
     if n_cells > MAX_DENSE_CELLS {
         let grid = crate::grid::RadiusGrid::new(reference, radius)?;
@@ -54,7 +56,11 @@ pub fn points_near(reference: &[Point3], queries: &[Point3], radius: f64) -> Res
         }
         return Ok(out);
     }
-    let origin = [lo[0] - 2.0 * radius, lo[1] - 2.0 * radius, lo[2] - 2.0 * radius];
+    let origin = [
+        lo[0] - 2.0 * radius,
+        lo[1] - 2.0 * radius,
+        lo[2] - 2.0 * radius,
+    ];
     let cell_of = |p: &Point3| -> Option<[usize; 3]> {
         let mut c = [0usize; 3];
         for k in 0..3 {
@@ -69,7 +75,10 @@ pub fn points_near(reference: &[Point3], queries: &[Point3], radius: f64) -> Res
     let flat = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
     // CSR bucket of reference points per cell (counting sort).
     let mut start = vec![0u32; n_cells + 1];
-    let cells: Vec<usize> = reference.iter().map(|p| cell_of(p).map(flat).unwrap_or(0)).collect();
+    let cells: Vec<usize> = reference
+        .iter()
+        .map(|p| cell_of(p).map(flat).unwrap_or(0))
+        .collect();
     for &c in &cells {
         start[c + 1] += 1;
     }
@@ -86,7 +95,10 @@ pub fn points_near(reference: &[Point3], queries: &[Point3], radius: f64) -> Res
     let mut out = Vec::new();
     'query: for (i, q) in queries.iter().enumerate() {
         let Some(c) = cell_of(q) else { continue };
-        if c.iter().zip(&dims).any(|(&ck, &dk)| ck == 0 || ck + 1 >= dk) {
+        if c.iter()
+            .zip(&dims)
+            .any(|(&ck, &dk)| ck == 0 || ck + 1 >= dk)
+        {
             continue; // outside the references' padded box: nothing within radius
         }
         for dz in 0..3 {
@@ -113,7 +125,12 @@ mod tests {
     #[test]
     fn selects_only_near_points() {
         let reference = [[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]];
-        let queries = [[0.005, 0.0, 1.0], [0.05, 0.0, 1.0], [0.1, 0.009, 1.0], [0.0, 0.0, 1.2]];
+        let queries = [
+            [0.005, 0.0, 1.0],
+            [0.05, 0.0, 1.0],
+            [0.1, 0.009, 1.0],
+            [0.0, 0.0, 1.2],
+        ];
         assert_eq!(points_near(&reference, &queries, 0.01).unwrap(), vec![0, 2]);
         assert!(points_near(&reference, &queries, 0.0).is_err());
         assert!(points_near(&[], &queries, 0.01).unwrap().is_empty());
@@ -123,16 +140,22 @@ mod tests {
     fn matches_brute_force() {
         let mut s = 99u64;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 40) as f32 / (1u64 << 24) as f32 * 0.3
         };
         let reference: Vec<Point3> = (0..300).map(|_| [next(), next(), next()]).collect();
-        let queries: Vec<Point3> = (0..2000).map(|_| [next() * 1.2 - 0.03, next(), next()]).collect();
+        let queries: Vec<Point3> = (0..2000)
+            .map(|_| [next() * 1.2 - 0.03, next(), next()])
+            .collect();
         let got = points_near(&reference, &queries, 0.02).unwrap();
         let want: Vec<u32> = (0..queries.len() as u32)
             .filter(|&i| {
                 let q = queries[i as usize];
-                reference.iter().any(|p| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>() < 0.02f32 * 0.02)
+                reference
+                    .iter()
+                    .any(|p| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>() < 0.02f32 * 0.02)
             })
             .collect();
         assert_eq!(got, want);

@@ -10,8 +10,8 @@
 
 use crate::errors::invalid;
 use numpy::{
-    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArray, PyUntypedArrayMethods,
 };
 use pg_core::Point3;
 use pyo3::prelude::*;
@@ -26,7 +26,12 @@ impl Points<'_> {
     pub fn as_slice(&self, name: &'static str) -> PyResult<&[Point3]> {
         match self {
             Self::Borrowed(a) => {
-                let flat = a.as_slice().map_err(|_| invalid(name, "array must be C-contiguous (use np.ascontiguousarray)"))?;
+                let flat = a.as_slice().map_err(|_| {
+                    invalid(
+                        name,
+                        "array must be C-contiguous (use np.ascontiguousarray)",
+                    )
+                })?;
                 pg_core::as_points(flat, name).map_err(crate::errors::to_py)
             }
             Self::Converted(v) => Ok(v),
@@ -38,32 +43,58 @@ fn describe(arr: &Bound<'_, PyUntypedArray>) -> String {
     format!("array of dtype {} and shape {:?}", arr.dtype(), arr.shape())
 }
 
-fn untyped<'a, 'py>(obj: &'a Bound<'py, PyAny>, name: &str) -> PyResult<&'a Bound<'py, PyUntypedArray>> {
-    obj.cast::<PyUntypedArray>()
-        .map_err(|_| invalid(name, format!("expected a numpy array, got {}", obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())))
+fn untyped<'a, 'py>(
+    obj: &'a Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<&'a Bound<'py, PyUntypedArray>> {
+    obj.cast::<PyUntypedArray>().map_err(|_| {
+        invalid(
+            name,
+            format!(
+                "expected a numpy array, got {}",
+                obj.get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
+            ),
+        )
+    })
 }
 
 /// Accept `(N, 3)` float32 (zero-copy) or float64 (converted) points.
 pub fn points<'py>(obj: &Bound<'py, PyAny>, name: &'static str) -> PyResult<Points<'py>> {
     let arr = untyped(obj, name)?;
     if arr.ndim() != 2 || arr.shape()[1] != 3 {
-        return Err(invalid(name, format!("expected shape (N, 3), got {}", describe(arr))));
+        return Err(invalid(
+            name,
+            format!("expected shape (N, 3), got {}", describe(arr)),
+        ));
     }
     let py = obj.py();
     if arr.dtype().is_equiv_to(&numpy::dtype::<f32>(py)) {
         let a: PyReadonlyArray2<'py, f32> = obj.extract()?;
         if !a.is_c_contiguous() {
-            return Err(invalid(name, "array must be C-contiguous (use np.ascontiguousarray)"));
+            return Err(invalid(
+                name,
+                "array must be C-contiguous (use np.ascontiguousarray)",
+            ));
         }
         return Ok(Points::Borrowed(a));
     }
     if arr.dtype().is_equiv_to(&numpy::dtype::<f64>(py)) {
         let a: PyReadonlyArray2<'py, f64> = obj.extract()?;
         let view = a.as_array();
-        let v = view.rows().into_iter().map(|r| [r[0] as f32, r[1] as f32, r[2] as f32]).collect();
+        let v = view
+            .rows()
+            .into_iter()
+            .map(|r| [r[0] as f32, r[1] as f32, r[2] as f32])
+            .collect();
         return Ok(Points::Converted(v));
     }
-    Err(invalid(name, format!("expected float32 or float64, got {}", describe(arr))))
+    Err(invalid(
+        name,
+        format!("expected float32 or float64, got {}", describe(arr)),
+    ))
 }
 
 /// Accept a 1-D array of `len` floats (any float dtype) or a sequence.
@@ -71,26 +102,44 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f
     let v: Vec<f64> = if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
         a.as_array().to_vec()
     } else {
-        obj.extract::<Vec<f64>>().map_err(|_| invalid(name, format!("expected {N} numbers")))?
+        obj.extract::<Vec<f64>>()
+            .map_err(|_| invalid(name, format!("expected {N} numbers")))?
     };
-    v.as_slice().try_into().map_err(|_| invalid(name, format!("expected {N} numbers, got {}", v.len())))
+    v.as_slice()
+        .try_into()
+        .map_err(|_| invalid(name, format!("expected {N} numbers, got {}", v.len())))
 }
 
 /// Accept a `(H, 2)` float64 (or float32) polygon.
 pub fn polygon(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f64; 2]>> {
     let arr = untyped(obj, name)?;
     if arr.ndim() != 2 || arr.shape()[1] != 2 {
-        return Err(invalid(name, format!("expected shape (H, 2), got {}", describe(arr))));
+        return Err(invalid(
+            name,
+            format!("expected shape (H, 2), got {}", describe(arr)),
+        ));
     }
     let a: PyReadonlyArray2<'_, f64> = if arr.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) {
         obj.extract()?
     } else if arr.dtype().is_equiv_to(&numpy::dtype::<f32>(obj.py())) {
         let f: PyReadonlyArray2<'_, f32> = obj.extract()?;
-        return Ok(f.as_array().rows().into_iter().map(|r| [r[0] as f64, r[1] as f64]).collect());
+        return Ok(f
+            .as_array()
+            .rows()
+            .into_iter()
+            .map(|r| [r[0] as f64, r[1] as f64])
+            .collect());
     } else {
-        return Err(invalid(name, format!("expected float64 or float32, got {}", describe(arr))));
+        return Err(invalid(
+            name,
+            format!("expected float64 or float32, got {}", describe(arr)),
+        ));
     };
-    Ok(a.as_array().rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    Ok(a.as_array()
+        .rows()
+        .into_iter()
+        .map(|r| [r[0], r[1]])
+        .collect())
 }
 
 /// Accept a 1-D uint32 index array (or any integer sequence).
@@ -102,10 +151,13 @@ pub fn indices(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u32>> {
         return a
             .as_array()
             .iter()
-            .map(|&i| u32::try_from(i).map_err(|_| invalid(name, format!("index {i} out of range"))))
+            .map(|&i| {
+                u32::try_from(i).map_err(|_| invalid(name, format!("index {i} out of range")))
+            })
             .collect();
     }
-    obj.extract::<Vec<u32>>().map_err(|_| invalid(name, "expected a 1-D array of non-negative integer indices"))
+    obj.extract::<Vec<u32>>()
+        .map_err(|_| invalid(name, "expected a 1-D array of non-negative integer indices"))
 }
 
 pub fn points_out<'py>(py: Python<'py>, pts: Vec<Point3>) -> PyResult<Bound<'py, PyArray2<f32>>> {
@@ -114,7 +166,10 @@ pub fn points_out<'py>(py: Python<'py>, pts: Vec<Point3>) -> PyResult<Bound<'py,
     PyArray1::from_vec(py, flat).reshape([n, 3])
 }
 
-pub fn rows_out<'py, const N: usize>(py: Python<'py>, rows: Vec<[f64; N]>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+pub fn rows_out<'py, const N: usize>(
+    py: Python<'py>,
+    rows: Vec<[f64; N]>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let n = rows.len();
     PyArray1::from_vec(py, rows.into_flattened()).reshape([n, N])
 }

@@ -9,18 +9,45 @@ use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-create_exception!(_core, PointGraspError, PyValueError, "Base class of every error raised by pointgrasp's core.");
-create_exception!(_core, InvalidInputError, PointGraspError, "An argument has the wrong shape, dtype, or value.");
-create_exception!(_core, DegenerateInputError, PointGraspError, "Too few points, or points that define no geometry.");
-create_exception!(_core, NoModelFoundError, PointGraspError, "A model search (plane, shape fit) found nothing acceptable.");
-create_exception!(_core, InternalError, PointGraspError, "A bug in pointgrasp's core; please report it.");
+create_exception!(
+    _core,
+    PointGraspError,
+    PyValueError,
+    "Base class of every error raised by pointgrasp's core."
+);
+create_exception!(
+    _core,
+    InvalidInputError,
+    PointGraspError,
+    "An argument has the wrong shape, dtype, or value."
+);
+create_exception!(
+    _core,
+    DegenerateInputError,
+    PointGraspError,
+    "Too few points, or points that define no geometry."
+);
+create_exception!(
+    _core,
+    NoModelFoundError,
+    PointGraspError,
+    "A model search (plane, shape fit) found nothing acceptable."
+);
+create_exception!(
+    _core,
+    InternalError,
+    PointGraspError,
+    "A bug in pointgrasp's core; please report it."
+);
 
 /// Convert a core error into the matching Python exception.
 pub fn to_py(err: PgError) -> PyErr {
     let msg = err.to_string();
     match err {
         PgError::InvalidArgument { .. } | PgError::Shape { .. } => InvalidInputError::new_err(msg),
-        PgError::TooFewPoints { .. } | PgError::Degenerate { .. } => DegenerateInputError::new_err(msg),
+        PgError::TooFewPoints { .. } | PgError::Degenerate { .. } => {
+            DegenerateInputError::new_err(msg)
+        }
         PgError::NotFound { .. } => NoModelFoundError::new_err(msg),
     }
 }
@@ -34,7 +61,10 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("PointGraspError", py.get_type::<PointGraspError>())?;
     m.add("InvalidInputError", py.get_type::<InvalidInputError>())?;
-    m.add("DegenerateInputError", py.get_type::<DegenerateInputError>())?;
+    m.add(
+        "DegenerateInputError",
+        py.get_type::<DegenerateInputError>(),
+    )?;
     m.add("NoModelFoundError", py.get_type::<NoModelFoundError>())?;
     m.add("InternalError", py.get_type::<InternalError>())?;
     Ok(())

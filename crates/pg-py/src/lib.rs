@@ -13,7 +13,10 @@ mod sampling;
 
 use arrays::{mat3_out, points_out, polygon, rows_out, vector};
 use errors::{invalid, to_py};
-use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArray, PyUntypedArrayMethods, PyArrayDescrMethods};
+use numpy::{
+    PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArray2, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use std::sync::{Arc, Mutex};
 
@@ -29,11 +32,15 @@ fn build_pool(n: usize) -> PyResult<Arc<rayon::ThreadPool>> {
 }
 
 fn pool() -> PyResult<Arc<rayon::ThreadPool>> {
-    let mut guard = POOL.lock().map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))?;
+    let mut guard = POOL
+        .lock()
+        .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))?;
     if let Some(p) = guard.as_ref() {
         return Ok(p.clone());
     }
-    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let n = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let p = build_pool(n)?;
     *guard = Some(p.clone());
     Ok(p)
@@ -42,7 +49,8 @@ fn pool() -> PyResult<Arc<rayon::ThreadPool>> {
 /// Release the GIL, run `f` on the pool, map errors and panics.
 fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -> PyResult<T> {
     let pool = pool()?;
-    let out = py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| pool.install(f))));
+    let out =
+        py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| pool.install(f))));
     match out {
         Ok(r) => r.map_err(to_py),
         Err(payload) => {
@@ -51,7 +59,9 @@ fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -
                 .map(|s| s.to_string())
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown panic".into());
-            Err(errors::InternalError::new_err(format!("internal error in pointgrasp core: {what}")))
+            Err(errors::InternalError::new_err(format!(
+                "internal error in pointgrasp core: {what}"
+            )))
         }
     }
 }
@@ -64,7 +74,9 @@ fn set_num_threads(n: usize) -> PyResult<()> {
         return Err(invalid("n", "must be >= 1"));
     }
     let p = build_pool(n)?;
-    *POOL.lock().map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
+    *POOL
+        .lock()
+        .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
     Ok(())
 }
 
@@ -79,7 +91,11 @@ type PointsAndIndices<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32
 /// (plane (4,), inliers, iterations).
 type PlaneOut<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>, usize);
 /// (polygon (H, 2), vertices (H, 3), vertex indices).
-type HullOut<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>);
+type HullOut<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f32>>,
+    Bound<'py, PyArray1<u32>>,
+);
 
 enum DepthBuf<'py> {
     U16(PyReadonlyArray2<'py, u16>),
@@ -110,7 +126,10 @@ fn depth_to_points<'py>(
         .cast::<PyUntypedArray>()
         .map_err(|_| invalid("depth", "expected a numpy array of shape (H, W)"))?;
     if arr.ndim() != 2 {
-        return Err(invalid("depth", format!("expected shape (H, W), got shape {:?}", arr.shape())));
+        return Err(invalid(
+            "depth",
+            format!("expected shape (H, W), got shape {:?}", arr.shape()),
+        ));
     }
     let (h, w) = (arr.shape()[0], arr.shape()[1]);
     let (width, height) = (
@@ -122,17 +141,48 @@ fn depth_to_points<'py>(
     } else if arr.dtype().is_equiv_to(&numpy::dtype::<f32>(py)) {
         DepthBuf::F32(depth.extract()?)
     } else {
-        return Err(invalid("depth", format!("expected uint16 (raw units) or float32 (metres), got {}", arr.dtype())));
+        return Err(invalid(
+            "depth",
+            format!(
+                "expected uint16 (raw units) or float32 (metres), got {}",
+                arr.dtype()
+            ),
+        ));
     };
-    let not_contig = || invalid("depth", "array must be C-contiguous (use np.ascontiguousarray)");
+    let not_contig = || {
+        invalid(
+            "depth",
+            "array must be C-contiguous (use np.ascontiguousarray)",
+        )
+    };
     let image = match &buf {
-        DepthBuf::U16(a) => pg_core::depth::DepthImage::U16(a.as_slice().map_err(|_| not_contig())?),
-        DepthBuf::F32(a) => pg_core::depth::DepthImage::F32(a.as_slice().map_err(|_| not_contig())?),
+        DepthBuf::U16(a) => {
+            pg_core::depth::DepthImage::U16(a.as_slice().map_err(|_| not_contig())?)
+        }
+        DepthBuf::F32(a) => {
+            pg_core::depth::DepthImage::F32(a.as_slice().map_err(|_| not_contig())?)
+        }
     };
-    let intr = pg_core::depth::Intrinsics { width, height, fx, fy, cx, cy };
-    let opts = pg_core::depth::DepthOptions { depth_scale, min_depth_m, max_depth_m, border_px, stride };
+    let intr = pg_core::depth::Intrinsics {
+        width,
+        height,
+        fx,
+        fy,
+        cx,
+        cy,
+    };
+    let opts = pg_core::depth::DepthOptions {
+        depth_scale,
+        min_depth_m,
+        max_depth_m,
+        border_px,
+        stride,
+    };
     let cloud = run(py, || pg_core::depth::depth_to_points(image, &intr, &opts))?;
-    Ok((points_out(py, cloud.points)?, PyArray1::from_vec(py, cloud.pixels)))
+    Ok((
+        points_out(py, cloud.points)?,
+        PyArray1::from_vec(py, cloud.pixels),
+    ))
 }
 
 /// Voxel-grid down-sampling (centroid per voxel, Open3D's grid).
@@ -146,7 +196,10 @@ fn voxel_down_sample<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let out = run(py, || pg_core::voxel::voxel_down_sample(pts, voxel))?;
-    Ok((points_out(py, out.points)?, PyArray1::from_vec(py, out.voxel_of_input)))
+    Ok((
+        points_out(py, out.points)?,
+        PyArray1::from_vec(py, out.voxel_of_input),
+    ))
 }
 
 /// Seeded RANSAC plane segmentation. Returns `(plane (4,) float64 [a, b, c, d]
@@ -172,12 +225,21 @@ fn segment_plane<'py>(
         max_iterations,
         confidence,
         seed,
-        prior_normal: prior_normal.map(|g| vector::<3>(g, "prior_normal")).transpose()?,
+        prior_normal: prior_normal
+            .map(|g| vector::<3>(g, "prior_normal"))
+            .transpose()?,
         max_angle_rad: max_angle_deg.to_radians(),
-        viewpoint: viewpoint.map(|v| vector::<3>(v, "viewpoint")).transpose()?.unwrap_or([0.0; 3]),
+        viewpoint: viewpoint
+            .map(|v| vector::<3>(v, "viewpoint"))
+            .transpose()?
+            .unwrap_or([0.0; 3]),
     };
     let fit = run(py, || pg_core::plane::segment_plane(pts, &opts))?;
-    Ok((PyArray1::from_vec(py, fit.plane.to_vec()), PyArray1::from_vec(py, fit.inliers), fit.iterations))
+    Ok((
+        PyArray1::from_vec(py, fit.plane.to_vec()),
+        PyArray1::from_vec(py, fit.inliers),
+        fit.iterations,
+    ))
 }
 
 /// Convex hull of `points[indices]` (all points if None) projected onto
@@ -196,16 +258,28 @@ fn plane_hull<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let idx = indices.map(|i| arrays::indices(i, "indices")).transpose()?;
-    let hull = run(py, || pg_core::hull::plane_hull(pts, idx.as_deref(), &plane))?;
-    Ok((rows_out(py, hull.polygon)?, points_out(py, hull.vertices)?, PyArray1::from_vec(py, hull.indices)))
+    let hull = run(py, || {
+        pg_core::hull::plane_hull(pts, idx.as_deref(), &plane)
+    })?;
+    Ok((
+        rows_out(py, hull.polygon)?,
+        points_out(py, hull.vertices)?,
+        PyArray1::from_vec(py, hull.indices),
+    ))
 }
 
 /// Indices (counter-clockwise) of the convex hull of 2-D points (N, 2).
 #[pyfunction]
-fn convex_hull_2d<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<u32>>> {
+fn convex_hull_2d<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let pts = polygon(points, "points")?;
     let hull = run(py, || pg_core::hull::convex_hull_2d(&pts))?;
-    Ok(PyArray1::from_vec(py, hull.into_iter().map(|i| i as u32).collect()))
+    Ok(PyArray1::from_vec(
+        py,
+        hull.into_iter().map(|i| i as u32).collect(),
+    ))
 }
 
 /// 2-D coordinates of points projected onto `plane`, in the basis
@@ -245,7 +319,11 @@ fn prism_crop<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let poly = arrays::polygon(polygon, "polygon")?;
-    let opts = pg_core::prism::PrismOptions { min_height, max_height, margin };
+    let opts = pg_core::prism::PrismOptions {
+        min_height,
+        max_height,
+        margin,
+    };
     let idx = run(py, || pg_core::prism::prism_crop(pts, &plane, &poly, &opts))?;
     Ok(PyArray1::from_vec(py, idx))
 }
@@ -253,7 +331,12 @@ fn prism_crop<'py>(
 /// DBSCAN (Open3D semantics: min_points counts the point itself, noise = -1).
 /// Returns labels (N,) int32.
 #[pyfunction]
-fn dbscan<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, eps: f64, min_points: usize) -> PyResult<Bound<'py, PyArray1<i32>>> {
+fn dbscan<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    eps: f64,
+    min_points: usize,
+) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let c = run(py, || pg_core::cluster::dbscan(pts, eps, min_points))?;
@@ -273,7 +356,9 @@ fn euclidean_clusters<'py>(
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
-    let c = run(py, || pg_core::cluster::euclidean_clusters(pts, eps, min_size, max_size))?;
+    let c = run(py, || {
+        pg_core::cluster::euclidean_clusters(pts, eps, min_size, max_size)
+    })?;
     Ok(PyArray1::from_vec(py, c.labels))
 }
 
@@ -287,11 +372,17 @@ fn statistical_outlier_removal<'py>(
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
-    let kept = run(py, || pg_core::outlier::statistical_outlier_removal(pts, nb_neighbors, std_ratio))?;
+    let kept = run(py, || {
+        pg_core::outlier::statistical_outlier_removal(pts, nb_neighbors, std_ratio)
+    })?;
     Ok(PyArray1::from_vec(py, kept))
 }
 
-type Pca3<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+type Pca3<'py> = (
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray2<f64>>,
+);
 
 /// PCA: `(centroid (3,), eigenvalues (3,) descending, axes (3, 3))` where
 /// `axes[k]` is the k-th principal axis; right-handed, deterministic signs.
@@ -300,11 +391,19 @@ fn pca<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> 
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let r = run(py, || pg_core::pca::pca(pts))?;
-    Ok((PyArray1::from_vec(py, r.centroid.to_vec()), PyArray1::from_vec(py, r.eigenvalues.to_vec()), mat3_out(py, r.axes)?))
+    Ok((
+        PyArray1::from_vec(py, r.centroid.to_vec()),
+        PyArray1::from_vec(py, r.eigenvalues.to_vec()),
+        mat3_out(py, r.axes)?,
+    ))
 }
 
 fn box_out<'py>(py: Python<'py>, b: pg_core::pca::OrientedBox) -> PyResult<Pca3<'py>> {
-    Ok((PyArray1::from_vec(py, b.center.to_vec()), PyArray1::from_vec(py, b.extent.to_vec()), mat3_out(py, b.rotation)?))
+    Ok((
+        PyArray1::from_vec(py, b.center.to_vec()),
+        PyArray1::from_vec(py, b.extent.to_vec()),
+        mat3_out(py, b.rotation)?,
+    ))
 }
 
 /// Box along the PCA axes: `(center (3,), extent (3,), rotation (3, 3))`,
@@ -321,7 +420,11 @@ fn pca_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'p
 /// calipers), height from the plane to the highest point. Axes: long side,
 /// short side, plane normal. Returns `(center, extent, rotation)`.
 #[pyfunction]
-fn plane_aligned_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, plane: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
+fn plane_aligned_box<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+) -> PyResult<Pca3<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
@@ -345,24 +448,38 @@ fn fit_primitives<'py>(
     iterations: usize,
     threshold: f64,
 ) -> PyResult<Bound<'py, pyo3::types::PyList>> {
-    use pg_core::fit::{fit_box, fit_lying_cylinder, fit_sphere, fit_upright_cylinder, FitOptions, Primitive};
+    use pg_core::fit::{
+        fit_box, fit_lying_cylinder, fit_sphere, fit_upright_cylinder, FitOptions, Primitive,
+    };
     use pyo3::types::{PyDict, PyList};
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
-    let opts = FitOptions { seed, iterations, threshold };
+    let opts = FitOptions {
+        seed,
+        iterations,
+        threshold,
+    };
     let fits = run(py, || {
         // Validate shared arguments once so a bad call raises instead of returning [].
         pg_core::hull::plane_frame(&plane)?;
         pg_core::check_positive(threshold, "threshold")?;
         pg_core::check_finite(pts, "points")?;
         if iterations == 0 {
-            return Err(pg_core::PgError::InvalidArgument { arg: "iterations", msg: "must be >= 1".into() });
+            return Err(pg_core::PgError::InvalidArgument {
+                arg: "iterations",
+                msg: "must be >= 1".into(),
+            });
         }
-        Ok([fit_sphere(pts, &opts), fit_upright_cylinder(pts, &plane, &opts), fit_lying_cylinder(pts, &plane, &opts), fit_box(pts, &plane, &opts)]
-            .into_iter()
-            .filter_map(|r| r.ok())
-            .collect::<Vec<_>>())
+        Ok([
+            fit_sphere(pts, &opts),
+            fit_upright_cylinder(pts, &plane, &opts),
+            fit_lying_cylinder(pts, &plane, &opts),
+            fit_box(pts, &plane, &opts),
+        ]
+        .into_iter()
+        .filter_map(|r| r.ok())
+        .collect::<Vec<_>>())
     })?;
     let out = PyList::empty(py);
     for f in fits {
@@ -373,7 +490,13 @@ fn fit_primitives<'py>(
                 d.set_item("center", center.to_vec())?;
                 d.set_item("radius", radius)?;
             }
-            Primitive::Cylinder { center, axis, radius, length, upright } => {
+            Primitive::Cylinder {
+                center,
+                axis,
+                radius,
+                length,
+                upright,
+            } => {
                 d.set_item("shape", "cylinder")?;
                 d.set_item("center", center.to_vec())?;
                 d.set_item("axis", axis.to_vec())?;

@@ -1,0 +1,37 @@
+"""Shared test fixtures.
+
+``benches/`` is put on ``sys.path`` so tests and benchmarks render frames
+with the same generator (``benches/synthetic_frame.py``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCHES = Path(__file__).resolve().parent.parent / "benches"
+if str(BENCHES) not in sys.path:
+    sys.path.insert(0, str(BENCHES))
+
+import synthetic_frame  # noqa: E402  (needs the path above)
+
+
+@pytest.fixture(scope="session")
+def small_frame() -> synthetic_frame.Frame:
+    """A seeded 424x240 uint16 (mm) table-with-objects frame (fast to process)."""
+    return synthetic_frame.render(424, 240, seed=3)
+
+
+@pytest.fixture(scope="session")
+def noisy_frame() -> synthetic_frame.Frame:
+    """Like ``small_frame`` with twice the D435 noise."""
+    return synthetic_frame.render(424, 240, seed=4, noise_scale=2.0)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """A freshly seeded generator, so every test sees the same numbers."""
+    return np.random.default_rng(12345)

@@ -1,0 +1,566 @@
+"""Bad input to ``pointgrasp.geometry`` raises a clear error, never a crash.
+
+Every rejection is a :class:`pointgrasp.errors.PointGraspError` (itself a
+``ValueError``) of the documented subclass whose message names the argument
+(`` `voxel` ``) or the stage (``segment_plane:``) at fault. The nastiest
+inputs also run in a fresh interpreter to prove that nothing aborts it.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import pointgrasp
+import pointgrasp.geometry as g
+from pointgrasp.errors import (
+    DegenerateInputError,
+    InvalidInputError,
+    NoModelFoundError,
+    PointGraspError,
+)
+
+POINTS = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
+DEPTH = np.full((4, 5), 1000, dtype=np.uint16)
+SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+TABLE = [0.0, 0.0, -1.0, 1.0]
+
+
+def with_nan(points: np.ndarray, value: float = np.nan) -> np.ndarray:
+    out = points.copy()
+    out[37, 1] = value
+    return out
+
+
+def depth(**kw):
+    return lambda: g.depth_to_points(
+        DEPTH, **{"fx": 500.0, "fy": 500.0, "cx": 2.0, "cy": 1.5, **kw}
+    )
+
+
+def case(call, exc, pattern, id):
+    return pytest.param(call, exc, pattern, id=id)
+
+
+BAD = [
+    # --- wrong ndim / shape / dtype / type
+    case(
+        lambda: g.voxel_down_sample(POINTS.ravel(), 0.1),
+        InvalidInputError,
+        r"`points`.*\(N, 3\)",
+        "points-1d",
+    ),
+    case(
+        lambda: g.dbscan(POINTS[:, :2].copy(), 0.1, 3),
+        InvalidInputError,
+        r"`points`.*\(N, 3\)",
+        "points-Nx2",
+    ),
+    case(
+        lambda: g.pca(np.zeros((5, 3, 1), np.float32)), InvalidInputError, r"`points`", "points-3d"
+    ),
+    case(
+        lambda: g.pca(np.zeros((5, 3), np.int32)),
+        InvalidInputError,
+        r"`points`.*int32",
+        "points-int32",
+    ),
+    case(
+        lambda: g.pca(np.zeros((5, 3), np.float16)),
+        InvalidInputError,
+        r"`points`.*float16",
+        "points-float16",
+    ),
+    case(lambda: g.pca(POINTS.astype(">f4")), InvalidInputError, r"`points`", "points-big-endian"),
+    case(
+        lambda: g.pca([[0.0, 0.0, 0.0]] * 5),
+        InvalidInputError,
+        r"`points`.*numpy array",
+        "points-list",
+    ),
+    case(
+        lambda: g.depth_to_points(DEPTH.ravel(), 1.0, 1.0, 0.0, 0.0),
+        InvalidInputError,
+        r"`depth`.*\(H, W\)",
+        "depth-1d",
+    ),
+    case(
+        lambda: g.depth_to_points(DEPTH.astype(np.float64), 1.0, 1.0, 0.0, 0.0),
+        InvalidInputError,
+        r"`depth`.*uint16.*float32",
+        "depth-float64",
+    ),
+    case(
+        lambda: g.depth_to_points(DEPTH.astype(np.int32), 1.0, 1.0, 0.0, 0.0),
+        InvalidInputError,
+        r"`depth`",
+        "depth-int32",
+    ),
+    case(
+        lambda: g.prism_crop(POINTS, TABLE, np.zeros((4, 3)), min_height=0.0, max_height=1.0),
+        InvalidInputError,
+        r"`polygon`.*\(H, 2\)",
+        "polygon-Hx3",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, [0.0, 0.0, 1.0]),
+        InvalidInputError,
+        r"`plane`.*4 numbers",
+        "plane-3-numbers",
+    ),
+    case(lambda: g.plane_hull(POINTS, "abcd"), InvalidInputError, r"`plane`", "plane-string"),
+    case(
+        lambda: g.segment_plane(POINTS, prior_normal=[0.0, 1.0]),
+        InvalidInputError,
+        r"`prior_normal`",
+        "prior-2-numbers",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, TABLE, np.array([0.5, 1.0])),
+        InvalidInputError,
+        r"`indices`.*integer",
+        "indices-float",
+    ),
+    # --- non-contiguous
+    case(
+        lambda: g.pca(np.asfortranarray(POINTS)),
+        InvalidInputError,
+        r"`points`.*C-contiguous",
+        "points-fortran",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS[::2]),
+        InvalidInputError,
+        r"`points`.*C-contiguous",
+        "points-strided",
+    ),
+    case(
+        lambda: g.depth_to_points(np.zeros((4, 10), np.uint16)[:, ::2], 1.0, 1.0, 0.0, 0.0),
+        InvalidInputError,
+        r"`depth`.*C-contiguous",
+        "depth-strided",
+    ),
+    # --- NaN / inf
+    case(
+        lambda: g.segment_plane(with_nan(POINTS)),
+        InvalidInputError,
+        r"`points`.*point 37",
+        "nan-plane",
+    ),
+    case(
+        lambda: g.voxel_down_sample(with_nan(POINTS, np.inf), 0.1),
+        InvalidInputError,
+        r"`points`.*point 37",
+        "inf-voxel",
+    ),
+    case(
+        lambda: g.dbscan(with_nan(POINTS, -np.inf), 0.1, 3),
+        InvalidInputError,
+        r"`points`",
+        "inf-dbscan",
+    ),
+    case(
+        lambda: g.statistical_outlier_removal(with_nan(POINTS), 5, 1.0),
+        InvalidInputError,
+        r"`points`",
+        "nan-sor",
+    ),
+    case(lambda: g.pca_box(with_nan(POINTS)), InvalidInputError, r"`points`", "nan-pca-box"),
+    case(lambda: g.plane_hull(with_nan(POINTS), TABLE), InvalidInputError, r"`points`", "nan-hull"),
+    case(
+        lambda: g.prism_crop(with_nan(POINTS), TABLE, SQUARE, min_height=0.0, max_height=1.0),
+        InvalidInputError,
+        r"`points`",
+        "nan-prism",
+    ),
+    case(
+        lambda: g.convex_hull_2d(np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 0.0]])),
+        InvalidInputError,
+        r"`points`.*non-finite",
+        "nan-hull-2d",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, [np.nan, 0.0, 1.0, 0.0]),
+        InvalidInputError,
+        r"`plane`",
+        "nan-plane-vector",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, viewpoint=[np.inf, 0.0, 0.0]),
+        InvalidInputError,
+        r"`viewpoint`",
+        "inf-viewpoint",
+    ),
+    # --- empty clouds (where geometry is needed)
+    case(
+        lambda: g.segment_plane(np.zeros((0, 3), np.float32)),
+        DegenerateInputError,
+        r"segment_plane",
+        "empty-plane",
+    ),
+    case(lambda: g.pca(np.zeros((0, 3), np.float32)), DegenerateInputError, r"pca", "empty-pca"),
+    case(
+        lambda: g.plane_hull(np.zeros((0, 3), np.float32), TABLE),
+        DegenerateInputError,
+        r"convex_hull",
+        "empty-hull",
+    ),
+    case(
+        lambda: g.plane_aligned_box(np.zeros((0, 3), np.float32), TABLE),
+        DegenerateInputError,
+        r"convex_hull",
+        "empty-plane-box",
+    ),
+    case(
+        lambda: g.depth_to_points(np.zeros((0, 5), np.uint16), 1.0, 1.0, 0.0, 0.0),
+        InvalidInputError,
+        r"size",
+        "empty-depth",
+    ),
+    # --- all-identical points
+    case(
+        lambda: g.segment_plane(np.ones((50, 3), np.float32)),
+        DegenerateInputError,
+        r"segment_plane.*collinear",
+        "same-plane",
+    ),
+    case(
+        lambda: g.pca(np.ones((50, 3), np.float32)),
+        DegenerateInputError,
+        r"pca.*identical",
+        "same-pca",
+    ),
+    case(
+        lambda: g.pca_box(np.ones((50, 3), np.float32)),
+        DegenerateInputError,
+        r"pca.*identical",
+        "same-pca-box",
+    ),
+    case(
+        lambda: g.plane_hull(np.ones((50, 3), np.float32), TABLE),
+        DegenerateInputError,
+        r"convex_hull",
+        "same-hull",
+    ),
+    case(
+        lambda: g.plane_aligned_box(np.ones((50, 3), np.float32), TABLE),
+        DegenerateInputError,
+        r"convex_hull",
+        "same-plane-box",
+    ),
+    case(
+        lambda: g.segment_plane(
+            np.c_[np.arange(50), np.zeros(50), np.zeros(50)].astype(np.float32)
+        ),
+        DegenerateInputError,
+        r"segment_plane",
+        "collinear-plane",
+    ),
+    # --- fewer than three points
+    case(
+        lambda: g.segment_plane(POINTS[:2]),
+        DegenerateInputError,
+        r"segment_plane.*too few.*2",
+        "two-points-plane",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS[:2], TABLE), DegenerateInputError, r"too few", "two-points-hull"
+    ),
+    case(
+        lambda: g.convex_hull_2d(np.zeros((2, 2))),
+        DegenerateInputError,
+        r"too few",
+        "two-points-hull-2d",
+    ),
+    case(
+        lambda: g.prism_crop(POINTS, TABLE, SQUARE[:2], min_height=0.0, max_height=1.0),
+        DegenerateInputError,
+        r"polygon",
+        "two-vertex-polygon",
+    ),
+    # --- zero / negative / non-finite intrinsics and depth options
+    case(depth(fx=0.0), InvalidInputError, r"`intrinsics.fx`", "fx-zero"),
+    case(depth(fx=-500.0), InvalidInputError, r"`intrinsics.fx`", "fx-negative"),
+    case(depth(fy=0.0), InvalidInputError, r"`intrinsics.fy`", "fy-zero"),
+    case(depth(fy=-1.0), InvalidInputError, r"`intrinsics.fy`", "fy-negative"),
+    case(depth(fx=np.inf), InvalidInputError, r"`intrinsics.fx`", "fx-inf"),
+    case(depth(cx=np.nan), InvalidInputError, r"`intrinsics.cx`", "cx-nan"),
+    case(depth(cy=np.inf), InvalidInputError, r"`intrinsics.cy`", "cy-inf"),
+    case(depth(fx=1e-30, cx=1e10), InvalidInputError, r"`intrinsics`.*overflow", "fx-tiny"),
+    case(depth(depth_scale=0.0), InvalidInputError, r"`depth_scale`", "depth-scale-zero"),
+    case(depth(depth_scale=-1000.0), InvalidInputError, r"`depth_scale`", "depth-scale-negative"),
+    case(depth(stride=0), InvalidInputError, r"`stride`", "stride-zero"),
+    case(depth(min_depth_m=-0.1), InvalidInputError, r"`min_depth_m`", "min-depth-negative"),
+    case(
+        depth(min_depth_m=2.0, max_depth_m=1.0),
+        InvalidInputError,
+        r"`max_depth_m`",
+        "max-below-min",
+    ),
+    # --- voxel / eps <= 0 and other parameters out of range
+    case(
+        lambda: g.voxel_down_sample(POINTS, 0.0), InvalidInputError, r"`voxel`.*> 0", "voxel-zero"
+    ),
+    case(
+        lambda: g.voxel_down_sample(POINTS, -0.01), InvalidInputError, r"`voxel`", "voxel-negative"
+    ),
+    case(lambda: g.voxel_down_sample(POINTS, np.nan), InvalidInputError, r"`voxel`", "voxel-nan"),
+    case(
+        lambda: g.voxel_down_sample(POINTS * 1000, 1e-9),
+        InvalidInputError,
+        r"`voxel`.*too small",
+        "voxel-too-fine",
+    ),
+    case(lambda: g.dbscan(POINTS, 0.0, 3), InvalidInputError, r"`eps`.*> 0", "eps-zero"),
+    case(lambda: g.dbscan(POINTS, -1.0, 3), InvalidInputError, r"`eps`", "eps-negative"),
+    case(lambda: g.dbscan(POINTS, np.inf, 3), InvalidInputError, r"`eps`", "eps-inf"),
+    case(
+        lambda: g.dbscan(POINTS * 1000, 1e-12, 3),
+        InvalidInputError,
+        r"`eps`.*too small",
+        "eps-too-fine",
+    ),
+    case(
+        lambda: g.euclidean_clusters(POINTS, 0.0), InvalidInputError, r"`eps`", "euclidean-eps-zero"
+    ),
+    case(lambda: g.dbscan(POINTS, 0.1, 0), InvalidInputError, r"`min_points`", "min-points-zero"),
+    case(
+        lambda: g.euclidean_clusters(POINTS, 0.1, min_size=5, max_size=2),
+        InvalidInputError,
+        r"`min_size`",
+        "min-size-above-max",
+    ),
+    case(
+        lambda: g.statistical_outlier_removal(POINTS, 0, 1.0),
+        InvalidInputError,
+        r"`nb_neighbors`",
+        "k-zero",
+    ),
+    case(
+        lambda: g.statistical_outlier_removal(POINTS, 5, -1.0),
+        InvalidInputError,
+        r"`std_ratio`",
+        "std-ratio-negative",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, distance_threshold=0.0),
+        InvalidInputError,
+        r"`distance_threshold`",
+        "threshold-zero",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, max_iterations=0),
+        InvalidInputError,
+        r"`max_iterations`",
+        "iterations-zero",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, confidence=0.0),
+        InvalidInputError,
+        r"`confidence`",
+        "confidence-zero",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, confidence=1.5),
+        InvalidInputError,
+        r"`confidence`",
+        "confidence-above-one",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, prior_normal=[0.0, 0.0, 0.0]),
+        InvalidInputError,
+        r"`prior_normal`",
+        "prior-zero",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, max_angle_deg=-1.0),
+        InvalidInputError,
+        r"`max_angle`",
+        "max-angle-negative",
+    ),
+    case(
+        lambda: g.segment_plane(POINTS, prior_normal=[1.0, 1.0, 1.0], max_angle_deg=0.0),
+        NoModelFoundError,
+        r"segment_plane.*prior_normal",
+        "no-plane-near-prior",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, [0.0, 0.0, 0.0, 1.0]),
+        InvalidInputError,
+        r"`plane`.*non-zero",
+        "plane-zero-normal",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, TABLE, np.array([0, 1, 500])),
+        InvalidInputError,
+        r"`indices`.*500",
+        "index-too-big",
+    ),
+    case(
+        lambda: g.plane_hull(POINTS, TABLE, np.array([0, -1])),
+        InvalidInputError,
+        r"`indices`",
+        "index-negative",
+    ),
+    case(
+        lambda: g.prism_crop(POINTS, TABLE, SQUARE[::-1].copy(), min_height=0.0, max_height=1.0),
+        InvalidInputError,
+        r"`polygon`.*counter-clockwise",
+        "polygon-clockwise",
+    ),
+    case(
+        lambda: g.prism_crop(POINTS, TABLE, SQUARE, min_height=1.0, max_height=0.0),
+        InvalidInputError,
+        r"`min_height`",
+        "heights-swapped",
+    ),
+    case(
+        lambda: g.prism_crop(POINTS, TABLE, SQUARE, min_height=np.nan, max_height=0.0),
+        InvalidInputError,
+        r"`min_height",
+        "height-nan",
+    ),
+    case(lambda: pointgrasp.set_num_threads(0), InvalidInputError, r"`n`", "threads-zero"),
+]
+
+
+@pytest.mark.parametrize(("call", "exc", "pattern"), BAD)
+def test_bad_input_raises_a_named_pointgrasp_error(call, exc, pattern):
+    with pytest.raises(exc, match=pattern) as info:
+        call()
+    assert isinstance(info.value, PointGraspError)
+    assert isinstance(info.value, ValueError)
+
+
+def test_error_hierarchy():
+    for cls in (InvalidInputError, DegenerateInputError, NoModelFoundError):
+        assert issubclass(cls, PointGraspError)
+    assert issubclass(PointGraspError, ValueError)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        pytest.param(lambda: g.voxel_down_sample(np.zeros((0, 3), np.float32), 0.1), id="voxel"),
+        pytest.param(lambda: g.dbscan(np.zeros((0, 3), np.float32), 0.1, 3), id="dbscan"),
+        pytest.param(
+            lambda: g.euclidean_clusters(np.zeros((0, 3), np.float32), 0.1), id="euclidean"
+        ),
+        pytest.param(
+            lambda: g.statistical_outlier_removal(np.zeros((0, 3), np.float32), 5, 1.0), id="sor"
+        ),
+        pytest.param(
+            lambda: g.prism_crop(
+                np.zeros((0, 3), np.float32), TABLE, SQUARE, min_height=0.0, max_height=1.0
+            ),
+            id="prism",
+        ),
+        pytest.param(
+            lambda: g.depth_to_points(np.zeros((4, 5), np.uint16), 1.0, 1.0, 0.0, 0.0),
+            id="depth-no-data",
+        ),
+    ],
+)
+def test_empty_input_to_per_point_stages_gives_empty_output(call):
+    # Stages that map points to points have a well-defined empty answer.
+    out = call()
+    for a in out if isinstance(out, tuple) else (out,):
+        assert isinstance(a, np.ndarray) and a.shape[0] == 0
+
+
+def test_float64_input_is_accepted_and_converted():
+    np.testing.assert_array_equal(
+        g.dbscan(POINTS.astype(np.float64), 0.5, 3), g.dbscan(POINTS, 0.5, 3)
+    )
+
+
+# --- known binding gaps (reported): the strict xfails turn into failures once fixed ---
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="binding bug: depth_to_points accepts Fortran-ordered depth (as_slice takes any contiguous array) "
+    "and reads it as if it were C-ordered",
+)
+@pytest.mark.parametrize("make", [np.asfortranarray, lambda d: d.T], ids=["fortran", "transposed"])
+def test_fortran_ordered_depth_is_rejected(make):
+    with pytest.raises(InvalidInputError, match=r"`depth`"):
+        g.depth_to_points(
+            make(np.arange(20, dtype=np.uint16).reshape(4, 5) + 1), 1.0, 1.0, 0.0, 0.0
+        )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=OverflowError,
+    reason="binding bug: negative values for unsigned parameters raise OverflowError, not a PointGraspError "
+    "naming the argument",
+)
+@pytest.mark.parametrize(
+    "call",
+    [
+        pytest.param(depth(stride=-1), id="stride"),
+        pytest.param(depth(border_px=-1), id="border_px"),
+        pytest.param(lambda: g.dbscan(POINTS, 0.1, -1), id="min_points"),
+        pytest.param(lambda: g.statistical_outlier_removal(POINTS, -1, 1.0), id="nb_neighbors"),
+        pytest.param(lambda: g.segment_plane(POINTS, max_iterations=-1), id="max_iterations"),
+        pytest.param(lambda: g.segment_plane(POINTS, seed=-1), id="seed"),
+        pytest.param(lambda: pointgrasp.set_num_threads(-1), id="threads"),
+    ],
+)
+def test_negative_counts_raise_a_pointgrasp_error(call):
+    with pytest.raises(PointGraspError):
+        call()
+
+
+# --- no crash, even on the nastiest input -------------------------------------------
+
+NASTY = textwrap.dedent(
+    """
+    import numpy as np
+    import pointgrasp.geometry as g
+    from pointgrasp.errors import InternalError, PointGraspError
+
+    huge = np.array([[3e38, -3e38, 1e38], [-3e38, 3e38, 0], [1, 2, 3], [3e38, 3e38, 3e38], [0, 0, 1e-45]], np.float32)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    calls = [
+        lambda: g.segment_plane(huge),
+        lambda: g.pca_box(huge),
+        lambda: g.plane_aligned_box(huge, [0, 0, 1, 0]),
+        lambda: g.plane_hull(huge, [0, 0, 1, 0]),
+        lambda: g.voxel_down_sample(huge, 1e30),
+        lambda: g.dbscan(huge, 1e38, 2),
+        lambda: g.dbscan(huge, 2.0**-1074, 2),
+        lambda: g.statistical_outlier_removal(huge, 2**40, 1.0),
+        lambda: g.prism_crop(huge, [0, 0, 1, 0], square, min_height=-1e300, max_height=1e300),
+        lambda: g.convex_hull_2d(np.array([[1e308, 0], [-1e308, 0], [0, 1e308], [0, -1e308]])),
+        lambda: g.depth_to_points(np.full((3, 3), 3e38, np.float32), 1e-3, 1e-3, 1e30, -1e30),
+        lambda: g.depth_to_points(np.full((2, 3), 65535, np.uint16), 1.0, 1.0, 0.0, 0.0, depth_scale=1e-300),
+        lambda: g.plane_hull(huge, [0, 0, 1, 0], np.array([2**40])),
+        lambda: g.euclidean_clusters(np.zeros((1000, 3), np.float32), 1.0, min_size=0, max_size=2**63),
+        lambda: g.segment_plane(np.zeros((3, 3), np.float32), max_iterations=10**6, confidence=1.0),
+    ]
+    for i, call in enumerate(calls):
+        try:
+            call()
+            print(i, "ok")
+        except InternalError as e:
+            print(i, "INTERNAL", e)
+        except PointGraspError as e:
+            print(i, type(e).__name__)
+    print("survived")
+    """
+)
+
+
+def test_nastiest_inputs_do_not_abort_the_interpreter():
+    run = subprocess.run([sys.executable, "-c", NASTY], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[-1] == "survived", run.stdout + run.stderr
+    assert len(lines) == 16
+    assert not [line for line in lines if "INTERNAL" in line], run.stdout

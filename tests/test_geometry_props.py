@@ -1,0 +1,232 @@
+"""Invariants of ``pointgrasp.geometry`` (hypothesis, bounded and derandomised).
+
+- Rigid motions: moving the input moves planes, hulls (area preserved) and
+  boxes (extents preserved, centre moved) accordingly.
+- Cluster labels do not depend on point order, up to relabelling.
+- The same seed gives bit-identical results on 1 and 2 threads.
+
+Clouds are made by numpy from a drawn seed, so every example is cheap and
+reproducible; ``derandomize=True`` makes the example sequence fixed too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import pointgrasp
+import pointgrasp.geometry as g
+
+PROPS = settings(
+    max_examples=12,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+quaternions = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+    lambda q: np.linalg.norm(q) > 0.2
+)
+translations = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3)
+
+
+def rotation_of(q: list[float]) -> np.ndarray:
+    w, x, y, z = np.asarray(q) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def moved(points: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return (points.astype(np.float64) @ rot.T + t).astype(np.float32)
+
+
+def moved_plane(plane: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
+    n = rot @ plane[:3]
+    return np.array([*n, plane[3] - n @ t])
+
+
+def table_scene(seed: int) -> np.ndarray:
+    """A noisy 40 x 30 cm table (3000 points) with two boxes and some clutter."""
+    rng = np.random.default_rng(seed)
+    table = np.c_[
+        rng.uniform(-0.2, 0.2, 3000), rng.uniform(-0.15, 0.15, 3000), rng.normal(0, 0.001, 3000)
+    ]
+    boxes = [
+        c + rng.uniform(-1, 1, size=(300, 3)) * [0.03, 0.02, 0.04] + [0, 0, 0.045]
+        for c in (np.array([-0.1, 0.0, 0.0]), np.array([0.08, 0.05, 0.0]))
+    ]
+    clutter = rng.uniform([-0.3, -0.3, 0.1], [0.3, 0.3, 0.4], size=(100, 3))
+    points = np.concatenate([table, *boxes, clutter]) + np.array([0.0, 0.0, 0.6])
+    return points[rng.permutation(len(points))].astype(np.float32)
+
+
+def blobs(seed: int) -> np.ndarray:
+    """Five 1 cm Gaussian blobs 20 cm apart plus a few far, isolated points."""
+    rng = np.random.default_rng(seed)
+    centres = rng.permutation(np.array([[0.2 * i, 0.0, 0.5] for i in range(5)]))
+    parts = [c + rng.normal(scale=0.01, size=(int(rng.integers(50, 250)), 3)) for c in centres]
+    parts.append(rng.uniform([-1, 1, 2], [1, 2, 3], size=(10, 3)))
+    return np.concatenate(parts).astype(np.float32)
+
+
+def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal labelings up to a renaming of the cluster ids (noise -1 kept)."""
+    if not np.array_equal(a == -1, b == -1):
+        return False
+    pairs = {(int(x), int(y)) for x, y in zip(a, b)}
+    return len(pairs) == len({x for x, _ in pairs}) == len({y for _, y in pairs})
+
+
+# --- rigid motions --------------------------------------------------------------
+
+
+@PROPS
+@given(seed=seeds, q=quaternions, t=translations)
+def test_rigid_motion_moves_the_plane(seed, q, t):
+    rot, t = rotation_of(q), np.asarray(t)
+    points = table_scene(seed)
+    plane, inliers, _ = g.segment_plane(points, distance_threshold=0.005, seed=7)
+    plane2, inliers2, _ = g.segment_plane(moved(points, rot, t), distance_threshold=0.005, seed=7)
+    expect = moved_plane(plane, rot, t)
+    if expect[:3] @ plane2[:3] < 0:  # each is oriented toward its own origin
+        expect = -expect
+    assert np.degrees(np.arccos(min(1.0, expect[:3] @ plane2[:3]))) < 0.05
+    assert abs(expect[3] - plane2[3]) < 1e-4
+    # The same points, give or take a few at the edge of the band (f32 rounding).
+    a, b = set(inliers.tolist()), set(inliers2.tolist())
+    assert len(a & b) / len(a | b) > 0.995
+
+
+@PROPS
+@given(seed=seeds, q=quaternions, t=translations)
+def test_rigid_motion_preserves_hull_area(seed, q, t):
+    rot, t = rotation_of(q), np.asarray(t)
+    points = table_scene(seed)
+    plane, inliers, _ = g.segment_plane(points, distance_threshold=0.005, seed=1)
+    polygon, _, _ = g.plane_hull(points, plane, inliers)
+    polygon2, _, _ = g.plane_hull(moved(points, rot, t), moved_plane(plane, rot, t), inliers)
+
+    def area(p: np.ndarray) -> float:
+        return 0.5 * float(
+            np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))
+        )
+
+    assert area(polygon) > 0 and area(polygon2) > 0  # counter-clockwise both times
+    assert area(polygon2) == pytest.approx(area(polygon), rel=1e-5)
+
+
+@PROPS
+@given(seed=seeds, q=quaternions, t=translations)
+def test_rigid_motion_moves_boxes(seed, q, t):
+    rot, t = rotation_of(q), np.asarray(t)
+    rng = np.random.default_rng(seed)
+    # An anisotropic blob: distinct principal axes, so PCA is well defined.
+    points = (rng.normal(size=(2000, 3)) * [0.05, 0.02, 0.008] + [0.0, 0.0, 0.5]).astype(np.float32)
+    center, extent, rotation = g.pca_box(points)
+    center2, extent2, rotation2 = g.pca_box(moved(points, rot, t))
+    np.testing.assert_allclose(extent2, extent, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(center2, rot @ center + t, rtol=0, atol=2e-5)
+    # Axes move with the cloud (up to the sign convention).
+    assert np.allclose(np.abs(np.sum(rotation2 * (rot @ rotation), axis=0)), 1.0, atol=1e-4)
+    # The plane-aligned box too, on the plane moved alongside.
+    plane = np.array([0.0, 0.0, -1.0, 0.53])  # 3 cm behind the blob, facing the camera
+    c, e, _ = g.plane_aligned_box(points, plane)
+    c2, e2, _ = g.plane_aligned_box(moved(points, rot, t), moved_plane(plane, rot, t))
+    np.testing.assert_allclose(e2, e, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(c2, rot @ c + t, rtol=0, atol=2e-5)
+
+
+# --- point order --------------------------------------------------------------------
+
+
+@PROPS
+@given(seed=seeds, order_seed=seeds)
+def test_dbscan_labels_do_not_depend_on_point_order(seed, order_seed):
+    points = blobs(seed)
+    perm = np.random.default_rng(order_seed).permutation(len(points))
+    labels = g.dbscan(points, 0.02, 8)
+    labels_perm = g.dbscan(points[perm], 0.02, 8)
+    back = np.empty_like(labels_perm)
+    back[perm] = labels_perm
+    assert same_partition(labels, back)
+    assert labels.max() == 4  # five blobs, the far points are noise
+    # Clusters are numbered by their first point in input order.
+    first = [np.flatnonzero(labels == k)[0] for k in range(labels.max() + 1)]
+    assert first == sorted(first)
+
+
+@PROPS
+@given(seed=seeds, order_seed=seeds)
+def test_euclidean_clusters_do_not_depend_on_point_order(seed, order_seed):
+    # Connected components are order-free on any cloud, border points or not.
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0, 0.3, size=(800, 3)).astype(np.float32)
+    perm = np.random.default_rng(order_seed).permutation(len(points))
+    labels = g.euclidean_clusters(points, 0.02, min_size=3)
+    back = np.empty_like(labels)
+    back[perm] = g.euclidean_clusters(points[perm], 0.02, min_size=3)
+    assert same_partition(labels, back)
+
+
+def test_same_partition_helper_can_fail():
+    assert same_partition(np.array([0, 0, 1, -1]), np.array([3, 3, 0, -1]))
+    assert not same_partition(np.array([0, 0, 1, 1]), np.array([0, 1, 1, 1]))
+    assert not same_partition(np.array([0, 0, -1]), np.array([0, 0, 1]))
+
+
+# --- thread counts ------------------------------------------------------------------
+
+
+@contextmanager
+def threads(n: int) -> Iterator[None]:
+    before = pointgrasp.get_num_threads()
+    pointgrasp.set_num_threads(n)
+    try:
+        yield
+    finally:
+        pointgrasp.set_num_threads(before)
+
+
+def run_stages(points: np.ndarray, seed: int) -> list[np.ndarray]:
+    plane, inliers, iterations = g.segment_plane(points, distance_threshold=0.005, seed=seed)
+    down, voxel_of_input = g.voxel_down_sample(points, 0.007)
+    return [
+        plane,
+        inliers,
+        np.array([iterations]),
+        g.dbscan(points, 0.015, 6),
+        down,
+        voxel_of_input,
+        g.statistical_outlier_removal(points, 12, 1.5),
+    ]
+
+
+@PROPS
+@given(seed=seeds)
+def test_same_seed_same_result_on_one_and_two_threads(seed):
+    points = table_scene(seed)
+    with threads(1):
+        one = run_stages(points, seed)
+    with threads(2):
+        assert pointgrasp.get_num_threads() == 2
+        two = run_stages(points, seed)
+    for a, b in zip(one, two):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_thread_count_round_trips():
+    with threads(1):
+        assert pointgrasp.get_num_threads() == 1
+    with threads(2):
+        assert pointgrasp.get_num_threads() == 2
