@@ -478,14 +478,9 @@ def test_float64_input_is_accepted_and_converted():
     )
 
 
-# --- known binding gaps (reported): the strict xfails turn into failures once fixed ---
+# --- binding gaps found by these tests, now fixed (regressions) ----------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="binding bug: depth_to_points accepts Fortran-ordered depth (as_slice takes any contiguous array) "
-    "and reads it as if it were C-ordered",
-)
 @pytest.mark.parametrize("make", [np.asfortranarray, lambda d: d.T], ids=["fortran", "transposed"])
 def test_fortran_ordered_depth_is_rejected(make):
     with pytest.raises(InvalidInputError, match=r"`depth`"):
@@ -494,12 +489,6 @@ def test_fortran_ordered_depth_is_rejected(make):
         )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=OverflowError,
-    reason="binding bug: negative values for unsigned parameters raise OverflowError, not a PointGraspError "
-    "naming the argument",
-)
 @pytest.mark.parametrize(
     "call",
     [

@@ -1,1 +1,613 @@
-//! Farthest-point sampling and ball-query grouping for the handle segmenter (issue 6).
+//! Farthest-point sampling, ball-query grouping and 3-NN interpolation
+//! weights: the index computations of a PointNet++ set-abstraction /
+//! feature-propagation network (Qi et al., "PointNet++: Deep Hierarchical
+//! Feature Learning on Point Sets in a Metric Space", NeurIPS 2017, Sec. 3.2
+//! and 3.4). The learned part runs in ONNX Runtime and takes these indices
+//! as graph inputs, so the network needs no custom operators.
+//!
+//! Conventions shared by all three, and by the numpy references in
+//! `tests/test_sampling.py`: points are `f32`, every distance is computed in
+//! `f64` from the `f32` coordinates as `dx² + dy² + dz²`, and every tie is
+//! broken towards the lower index. Results do not depend on the size of the
+//! rayon pool.
+//!
+//! - [`farthest_point_sampling`]: greedy FPS from an explicit start index
+//!   (the caller's seed). O(N · M) time, O(N) memory; serial (each pick
+//!   depends on the previous one).
+//! - [`ball_query`]: for each query, the first `k` point indices (ascending
+//!   index order, as the reference CUDA kernel) strictly within `radius`,
+//!   padded with the first one found; a query with no point in range gets
+//!   its nearest point. O(N log N) to bucket the points in a hashed grid of
+//!   cell `radius`, then O(27 + n_r log n_r) per query (n_r = points in the
+//!   27 cells around it). Parallel over queries.
+//! - [`three_nn`]: for each query, its 3 nearest known points (exact, ties
+//!   to the lower index) and inverse-distance weights `1/(d + 1e-8)`
+//!   normalised to sum 1 (Euclidean d). O(K) to bucket the known points in a
+//!   dense grid sized for about one point per occupied cell, then an
+//!   expanding-ring search per query, O(1) expected for surface clouds
+//!   (queries far outside the grid fall back to a k-d tree, O(log K)).
+//!   Parallel over queries. With fewer than 3 known points the nearest ones
+//!   are repeated.
+//! - [`nearest_index`]: the nearest known point of each query (the same
+//!   grid with cells sized for one neighbour), for mapping labels from the
+//!   network's sampled points back to every point of an object.
+//!
+//! Degenerate cases: empty inputs, `m > N`, `k = 0`, non-positive radius and
+//! non-finite coordinates are errors, never panics. Duplicate points are
+//! fine (FPS then picks the lowest index among equally far candidates).
+
+use crate::grid::RadiusGrid;
+use crate::kdtree::KdTree;
+use crate::{PgError, Point3, Result};
+use rayon::prelude::*;
+
+/// Queries per parallel task: below this, splitting costs more than it saves.
+const PAR_MIN_QUERIES: usize = 2048;
+
+/// Squared distance in f64 (the one formula every function here uses).
+#[inline]
+fn dist2(a: &Point3, b: &Point3) -> f64 {
+    let dx = a[0] as f64 - b[0] as f64;
+    let dy = a[1] as f64 - b[1] as f64;
+    let dz = a[2] as f64 - b[2] as f64;
+    dx * dx + dy * dy + dz * dz
+}
+
+/// Indices of `m` points chosen by farthest-point sampling, the first being
+/// `start_index`: each next point is the one farthest (largest distance to
+/// the nearest already chosen point) from those chosen so far.
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] for an empty cloud or `m > points.len()`;
+/// [`PgError::InvalidArgument`] for `m == 0`, `start_index` out of range, or
+/// non-finite points.
+///
+/// # Example
+/// ```
+/// let pts = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.5, 0.0, 0.0]];
+/// let idx = pg_core::sampling::farthest_point_sampling(&pts, 3, 0).unwrap();
+/// assert_eq!(idx, vec![0, 1, 3]);
+/// ```
+pub fn farthest_point_sampling(
+    points: &[Point3],
+    m: usize,
+    start_index: usize,
+) -> Result<Vec<u32>> {
+    let n = points.len();
+    if n == 0 {
+        return Err(PgError::too_few("farthest_point_sampling", 0, 1));
+    }
+    if m == 0 {
+        return Err(PgError::invalid("m", "must be >= 1"));
+    }
+    if m > n {
+        return Err(PgError::too_few("farthest_point_sampling", n, m));
+    }
+    if start_index >= n {
+        return Err(PgError::invalid(
+            "start_index",
+            format!("{start_index} out of range for {n} points"),
+        ));
+    }
+    if n > u32::MAX as usize {
+        return Err(PgError::invalid("points", "more than 2^32 points"));
+    }
+    crate::check_finite(points, "points")?;
+    // Structure of arrays in f64, and the nearest-distance update separate
+    // from the argmax, so the update loop vectorises. Same arithmetic as
+    // `dist2`, so the picks are bit-identical to the reference.
+    let xs: Vec<f64> = points.iter().map(|p| p[0] as f64).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p[1] as f64).collect();
+    let zs: Vec<f64> = points.iter().map(|p| p[2] as f64).collect();
+    let mut nearest = vec![f64::INFINITY; n];
+    let mut out = Vec::with_capacity(m);
+    let mut current = start_index;
+    out.push(current as u32);
+    for _ in 1..m {
+        let (cx, cy, cz) = (xs[current], ys[current], zs[current]);
+        for (((near, &x), &y), &z) in nearest.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
+            let (dx, dy, dz) = (x - cx, y - cy, z - cz);
+            let d = dx * dx + dy * dy + dz * dz;
+            *near = if d < *near { d } else { *near };
+        }
+        let mut best = 0usize;
+        let mut best_d = nearest[0];
+        for (i, &d) in nearest.iter().enumerate().skip(1) {
+            if d > best_d {
+                best_d = d;
+                best = i;
+            }
+        }
+        current = best;
+        out.push(current as u32);
+    }
+    Ok(out)
+}
+
+/// For every query, `k` indices into `points` of points strictly closer than
+/// `radius`: the lowest `k` such indices in ascending order, the list padded
+/// by repeating the first one when fewer are in range. A query with no point
+/// in range gets its nearest point, `k` times. Row-major `(queries, k)`.
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] for an empty `points`;
+/// [`PgError::InvalidArgument`] for `k == 0`, a non-positive or non-finite
+/// radius, or non-finite coordinates.
+pub fn ball_query(
+    points: &[Point3],
+    queries: &[Point3],
+    radius: f64,
+    k: usize,
+) -> Result<Vec<u32>> {
+    if points.is_empty() {
+        return Err(PgError::too_few("ball_query", 0, 1));
+    }
+    if k == 0 {
+        return Err(PgError::invalid("k", "must be >= 1"));
+    }
+    crate::check_positive(radius, "radius")?;
+    crate::check_finite(queries, "queries")?;
+    let grid = RadiusGrid::new(points, radius)?; // checks `points` too
+    let r2 = radius * radius;
+    let mut tree: Option<KdTree<'_>> = None;
+    let rows: Vec<Vec<u32>> = queries
+        .par_iter()
+        .with_min_len(PAR_MIN_QUERIES)
+        .map_init(Vec::new, |found: &mut Vec<u32>, q| {
+            found.clear();
+            grid.for_each_within(q, radius, |i| found.push(i));
+            // The grid tests `< radius` in the same f64 arithmetic; keep the
+            // strict test explicit so the contract does not hang on it.
+            found.retain(|&i| dist2(&points[i as usize], q) < r2);
+            found.sort_unstable();
+            found.truncate(k);
+            let mut row = Vec::with_capacity(k);
+            row.extend_from_slice(found);
+            row
+        })
+        .collect();
+    let mut out = Vec::with_capacity(queries.len() * k);
+    for (row, q) in rows.into_iter().zip(queries) {
+        let first = match row.first() {
+            Some(&f) => f,
+            None => {
+                let t = tree.get_or_insert_with(|| KdTree::new(points));
+                let mut best = Vec::with_capacity(1);
+                t.knn(q, 1, &mut best);
+                best.first().map(|b| b.1).unwrap_or(0)
+            }
+        };
+        let len = row.len();
+        out.extend(row);
+        out.extend(std::iter::repeat_n(first, k - len));
+    }
+    Ok(out)
+}
+
+/// For every query, the indices of its three nearest `known` points
+/// (nearest first, ties to the lower index) and their inverse-distance
+/// weights `w_j = (1/(d_j + 1e-8)) / Σ 1/(d + 1e-8)`. Row-major
+/// `(queries, 3)` each. Fewer than three known points are repeated.
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] for an empty `known`;
+/// [`PgError::InvalidArgument`] for non-finite coordinates.
+pub fn three_nn(known: &[Point3], queries: &[Point3]) -> Result<(Vec<u32>, Vec<f32>)> {
+    if known.is_empty() {
+        return Err(PgError::too_few("three_nn", 0, 1));
+    }
+    if known.len() > u32::MAX as usize {
+        return Err(PgError::invalid("known", "more than 2^32 points"));
+    }
+    crate::check_finite(known, "known")?;
+    crate::check_finite(queries, "queries")?;
+    let grid = DenseGrid::new(known, 1.0);
+    let tree = std::sync::OnceLock::new();
+    let want = 3.min(known.len());
+    let rows: Vec<([u32; 3], [f32; 3])> = queries
+        .par_iter()
+        .with_min_len(PAR_MIN_QUERIES)
+        .map_init(Vec::new, |best: &mut Vec<(f64, u32)>, q| {
+            if !grid.nearest(known, q, want, best) {
+                tree.get_or_init(|| KdTree::new(known))
+                    .knn(q, want + 1, best);
+                best.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                best.truncate(want);
+            }
+            let mut idx = [0u32; 3];
+            let mut d = [0f64; 3];
+            for j in 0..3 {
+                let (dd, i) = best[j.min(best.len() - 1)];
+                idx[j] = i;
+                d[j] = dd.sqrt();
+            }
+            let recip = d.map(|x| 1.0 / (x + 1e-8));
+            let total: f64 = recip.iter().sum();
+            (idx, recip.map(|r| (r / total) as f32))
+        })
+        .collect();
+    let mut idx = Vec::with_capacity(queries.len() * 3);
+    let mut w = Vec::with_capacity(queries.len() * 3);
+    for (i, ww) in rows {
+        idx.extend(i);
+        w.extend(ww);
+    }
+    Ok((idx, w))
+}
+
+/// For every query, the index of its nearest `known` point (exact; ties to
+/// the lower index). Same grid as [`three_nn`] with cells sized for one
+/// neighbour: O(K) build, O(1) expected per query, parallel over queries.
+///
+/// # Errors
+/// [`PgError::TooFewPoints`] for an empty `known`;
+/// [`PgError::InvalidArgument`] for non-finite coordinates.
+pub fn nearest_index(known: &[Point3], queries: &[Point3]) -> Result<Vec<u32>> {
+    if known.is_empty() {
+        return Err(PgError::too_few("nearest_index", 0, 1));
+    }
+    if known.len() > u32::MAX as usize {
+        return Err(PgError::invalid("known", "more than 2^32 points"));
+    }
+    crate::check_finite(known, "known")?;
+    crate::check_finite(queries, "queries")?;
+    let grid = DenseGrid::new(known, 0.7);
+    let tree = std::sync::OnceLock::new();
+    Ok(queries
+        .par_iter()
+        .with_min_len(PAR_MIN_QUERIES)
+        .map_init(Vec::new, |best: &mut Vec<(f64, u32)>, q| {
+            if !grid.nearest(known, q, 1, best) {
+                tree.get_or_init(|| KdTree::new(known))
+                    .knn(q, 2.min(known.len()), best);
+                best.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            }
+            best[0].1
+        })
+        .collect())
+}
+
+/// A dense uniform grid over the bounding box of a small cloud (CSR cells,
+/// indices ascending within a cell) for exact k-nearest queries by
+/// expanding rings of cells. The cell side targets about one point per
+/// occupied cell for both compact and flat clouds; it only affects speed.
+#[derive(Debug)]
+struct DenseGrid {
+    origin: [f64; 3],
+    cell: f64,
+    dims: [i64; 3],
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+/// Rings searched before a query falls back to the k-d tree (sparse or
+/// very uneven clouds).
+const MAX_RINGS: i64 = 4;
+/// Dense grids above this many cells are not built (the k-d tree is used).
+const MAX_GRID_CELLS: i64 = 1 << 21;
+
+impl DenseGrid {
+    /// `cell_scale` multiplies the cell side (1 for 3-NN; smaller cells
+    /// suit 1-NN).
+    fn new(points: &[Point3], cell_scale: f64) -> Self {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k] as f64);
+                hi[k] = hi[k].max(p[k] as f64);
+            }
+        }
+        let mut ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        ext.sort_by(f64::total_cmp);
+        // About one nearest-neighbour spacing per cell, so the 3 nearest
+        // points of a query are almost always inside its 27 cells: the
+        // spacing of a volume (cbrt(V/n)) or of a surface spanning the two
+        // largest extents (sqrt(A/n)), whichever is larger, with margin.
+        let n = points.len() as f64;
+        let volume_cell = (ext[0].max(1e-9) * ext[1].max(1e-9) * ext[2].max(1e-9) / n).cbrt();
+        let area_cell = 1.5 * (ext[1] * ext[2] / n).sqrt();
+        let mut cell = (volume_cell.max(area_cell) * cell_scale)
+            .max(ext[2] * 1e-6)
+            .max(1e-9);
+        let dims_for =
+            |c: f64| -> [i64; 3] { [0, 1, 2].map(|k| ((hi[k] - lo[k]) / c).floor() as i64 + 1) };
+        let mut dims = dims_for(cell);
+        while dims[0] * dims[1] * dims[2] > MAX_GRID_CELLS {
+            cell *= 2.0;
+            dims = dims_for(cell);
+        }
+        let mut grid = Self {
+            origin: lo,
+            cell,
+            dims,
+            start: vec![0; (dims[0] * dims[1] * dims[2] + 1) as usize],
+            items: vec![0; points.len()],
+        };
+        let flat: Vec<usize> = points
+            .iter()
+            .map(|p| grid.flat(grid.clamped(grid.coords(p))))
+            .collect();
+        for &c in &flat {
+            grid.start[c + 1] += 1;
+        }
+        for i in 1..grid.start.len() {
+            grid.start[i] += grid.start[i - 1];
+        }
+        let mut fill = grid.start.clone();
+        for (i, &c) in flat.iter().enumerate() {
+            grid.items[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        grid
+    }
+
+    #[inline]
+    fn coords(&self, p: &Point3) -> [i64; 3] {
+        [0, 1, 2].map(|k| ((p[k] as f64 - self.origin[k]) / self.cell).floor() as i64)
+    }
+
+    #[inline]
+    fn clamped(&self, c: [i64; 3]) -> [i64; 3] {
+        [0, 1, 2].map(|k| c[k].clamp(0, self.dims[k] - 1))
+    }
+
+    #[inline]
+    fn flat(&self, c: [i64; 3]) -> usize {
+        ((c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]) as usize
+    }
+
+    /// The `k` nearest points to `q` as (squared distance, index) sorted by
+    /// (distance, index) into `best`; false (`best` cleared) when `q` is too
+    /// far outside the grid or the answer is not certain after
+    /// [`MAX_RINGS`] rings (the caller then asks the k-d tree).
+    fn nearest(&self, points: &[Point3], q: &Point3, k: usize, best: &mut Vec<(f64, u32)>) -> bool {
+        best.clear();
+        let qc = self.coords(q);
+        let outside = (0..3)
+            .map(|a| (-qc[a]).max(qc[a] - (self.dims[a] - 1)).max(0))
+            .max()
+            .unwrap_or(0);
+        if outside > 2 {
+            return false;
+        }
+        let consider_run = |z: i64, y: i64, x0: i64, x1: i64, best: &mut Vec<(f64, u32)>| {
+            // Cells (x0..=x1, y, z), clipped to the grid: one contiguous run.
+            if z < 0 || z >= self.dims[2] || y < 0 || y >= self.dims[1] {
+                return;
+            }
+            let (x0, x1) = (x0.max(0), x1.min(self.dims[0] - 1));
+            if x0 > x1 {
+                return;
+            }
+            let row = self.flat([0, y, z]);
+            let (s, e) = (
+                self.start[row + x0 as usize] as usize,
+                self.start[row + x1 as usize + 1] as usize,
+            );
+            for &i in &self.items[s..e] {
+                let d = dist2(&points[i as usize], q);
+                if best.len() < k || (d, i) < best[best.len() - 1] {
+                    let pos = best.partition_point(|&e| e < (d, i));
+                    best.insert(pos, (d, i));
+                    best.truncate(k);
+                }
+            }
+        };
+        for r in 0..=MAX_RINGS {
+            for dz in -r..=r {
+                for dy in -r..=r {
+                    let (z, y) = (qc[2] + dz, qc[1] + dy);
+                    if dz.abs() == r || dy.abs() == r {
+                        consider_run(z, y, qc[0] - r, qc[0] + r, best);
+                    } else {
+                        consider_run(z, y, qc[0] - r, qc[0] - r, best);
+                        if r > 0 {
+                            consider_run(z, y, qc[0] + r, qc[0] + r, best);
+                        }
+                    }
+                }
+            }
+            // Every point outside rings 0..=r (empty virtual cells included)
+            // is at least r cells from the query.
+            let covered = r as f64 * self.cell;
+            if best.len() == k && best[k - 1].0 < covered * covered {
+                return true;
+            }
+        }
+        best.clear();
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloud(n: usize, seed: u64) -> Vec<Point3> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                let mut c = [0f32; 3];
+                for v in &mut c {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    *v = (s >> 40) as f32 / (1u64 << 24) as f32 * 0.2;
+                }
+                c
+            })
+            .collect()
+    }
+
+    fn fps_brute(pts: &[Point3], m: usize, start: usize) -> Vec<u32> {
+        let mut chosen = vec![start];
+        while chosen.len() < m {
+            let mut best = (f64::NEG_INFINITY, 0);
+            for (i, p) in pts.iter().enumerate() {
+                let d = chosen
+                    .iter()
+                    .map(|&c| dist2(p, &pts[c]))
+                    .fold(f64::INFINITY, f64::min);
+                if d > best.0 {
+                    best = (d, i);
+                }
+            }
+            chosen.push(best.1);
+        }
+        chosen.into_iter().map(|i| i as u32).collect()
+    }
+
+    #[test]
+    fn fps_matches_brute_force() {
+        let pts = cloud(500, 3);
+        assert_eq!(
+            farthest_point_sampling(&pts, 64, 17).unwrap(),
+            fps_brute(&pts, 64, 17)
+        );
+    }
+
+    #[test]
+    fn fps_all_points_is_a_permutation() {
+        let pts = cloud(50, 5);
+        let mut idx = farthest_point_sampling(&pts, 50, 0).unwrap();
+        idx.sort_unstable();
+        assert_eq!(idx, (0..50).collect::<Vec<u32>>());
+    }
+
+    #[test]
+    fn fps_duplicates_do_not_panic() {
+        let pts = vec![[0.0f32; 3]; 10];
+        assert_eq!(
+            farthest_point_sampling(&pts, 4, 2).unwrap(),
+            vec![2, 0, 0, 0]
+        );
+    }
+
+    #[test]
+    fn fps_rejects_bad_arguments() {
+        let pts = cloud(5, 1);
+        assert!(farthest_point_sampling(&[], 1, 0).is_err());
+        assert!(farthest_point_sampling(&pts, 0, 0).is_err());
+        assert!(farthest_point_sampling(&pts, 6, 0).is_err());
+        assert!(farthest_point_sampling(&pts, 2, 5).is_err());
+        let mut bad = pts.clone();
+        bad[1][2] = f32::NAN;
+        assert!(farthest_point_sampling(&bad, 2, 0).is_err());
+    }
+
+    #[test]
+    fn ball_query_matches_brute_force() {
+        let pts = cloud(800, 9);
+        let queries: Vec<Point3> = cloud(40, 11);
+        let (r, k) = (0.03, 8);
+        let got = ball_query(&pts, &queries, r, k).unwrap();
+        for (qi, q) in queries.iter().enumerate() {
+            let mut want: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| dist2(&pts[i as usize], q) < r * r)
+                .take(k)
+                .collect();
+            if want.is_empty() {
+                let near = (0..pts.len())
+                    .min_by(|&a, &b| dist2(&pts[a], q).total_cmp(&dist2(&pts[b], q)))
+                    .unwrap();
+                want.push(near as u32);
+            }
+            let first = want[0];
+            want.resize(k, first);
+            assert_eq!(&got[qi * k..(qi + 1) * k], &want[..], "query {qi}");
+        }
+    }
+
+    #[test]
+    fn ball_query_far_query_gets_nearest() {
+        let pts = vec![[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0]];
+        assert_eq!(
+            ball_query(&pts, &[[0.9, 0.0, 0.0]], 0.01, 3).unwrap(),
+            vec![1, 1, 1]
+        );
+        assert!(ball_query(&pts, &[[0.0; 3]], 0.0, 3).is_err());
+        assert!(ball_query(&pts, &[[0.0; 3]], 0.1, 0).is_err());
+        assert!(ball_query(&[], &[[0.0; 3]], 0.1, 1).is_err());
+    }
+
+    #[test]
+    fn three_nn_weights_sum_to_one_and_match_brute_force() {
+        let known = cloud(100, 2);
+        let queries = cloud(30, 4);
+        let (idx, w) = three_nn(&known, &queries).unwrap();
+        for (qi, q) in queries.iter().enumerate() {
+            let mut order: Vec<u32> = (0..known.len() as u32).collect();
+            order.sort_by(|&a, &b| {
+                dist2(&known[a as usize], q)
+                    .total_cmp(&dist2(&known[b as usize], q))
+                    .then(a.cmp(&b))
+            });
+            assert_eq!(&idx[qi * 3..qi * 3 + 3], &order[..3]);
+            let s: f32 = w[qi * 3..qi * 3 + 3].iter().sum();
+            assert!((s - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn three_nn_grid_is_exact_on_flat_duplicated_and_outside_inputs() {
+        let mut known: Vec<Point3> = cloud(400, 21)
+            .into_iter()
+            .map(|p| [p[0] * 3.0, p[1] * 0.3, p[2] * 0.01])
+            .collect();
+        known.extend_from_within(0..50); // exact duplicates: ties by index
+        let line = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0]]; // degenerate: 1e6 cells on one axis
+        assert_eq!(
+            three_nn(&line, &[[0.1, 0.0, 0.0]]).unwrap().0,
+            vec![0, 1, 1]
+        );
+        let mut queries = cloud(200, 23);
+        queries.push([2.0, 2.0, 2.0]); // far outside: k-d tree fallback
+        queries.push([0.61, 0.07, 0.003]); // just outside
+        let (idx, _) = three_nn(&known, &queries).unwrap();
+        for (qi, q) in queries.iter().enumerate() {
+            let mut order: Vec<u32> = (0..known.len() as u32).collect();
+            order.sort_by(|&a, &b| {
+                dist2(&known[a as usize], q)
+                    .total_cmp(&dist2(&known[b as usize], q))
+                    .then(a.cmp(&b))
+            });
+            assert_eq!(&idx[qi * 3..qi * 3 + 3], &order[..3], "query {qi}");
+        }
+        let (idx, _) = three_nn(&known, &known[..60]).unwrap();
+        for i in 0..50 {
+            assert_eq!(&idx[i * 3..i * 3 + 2], &[i as u32, 400 + i as u32]);
+        }
+    }
+
+    #[test]
+    fn nearest_index_matches_brute_force() {
+        let mut known: Vec<Point3> = cloud(300, 31)
+            .into_iter()
+            .map(|p| [p[0], p[1] * 0.1, p[2]])
+            .collect();
+        known.extend_from_within(0..20);
+        let mut queries = cloud(500, 33);
+        queries.push([5.0, 5.0, 5.0]);
+        queries.extend_from_slice(&known[..20]);
+        let got = nearest_index(&known, &queries).unwrap();
+        for (qi, q) in queries.iter().enumerate() {
+            let want = (0..known.len())
+                .min_by(|&a, &b| {
+                    dist2(&known[a], q)
+                        .total_cmp(&dist2(&known[b], q))
+                        .then(a.cmp(&b))
+                })
+                .unwrap();
+            assert_eq!(got[qi] as usize, want, "query {qi}");
+        }
+        assert!(nearest_index(&[], &queries).is_err());
+    }
+
+    #[test]
+    fn three_nn_with_one_known_point_repeats_it() {
+        let (idx, w) = three_nn(&[[0.0, 0.0, 0.0]], &[[1.0, 0.0, 0.0]]).unwrap();
+        assert_eq!(idx, vec![0, 0, 0]);
+        assert!(w.iter().all(|&x| (x - 1.0 / 3.0).abs() < 1e-6));
+    }
+}

@@ -1,10 +1,11 @@
 //! The numpy contract: how arrays come in and go out.
 //!
 //! - Points: `(N, 3)` float32, C-contiguous → borrowed zero-copy as
-//!   `&[[f32; 3]]`. float64 `(N, 3)` is converted (one copy; the core stores
-//!   f32). Any other dtype, ndim or shape, and non-contiguous arrays, raise
-//!   `InvalidInputError` naming the argument (the caller decides whether to
-//!   pay for `np.ascontiguousarray`).
+//!   `&[[f32; 3]]`; non-contiguous float32 raises `InvalidInputError` (the
+//!   caller decides whether to pay for `np.ascontiguousarray`). float64
+//!   `(N, 3)` of any layout is converted (one copy, which a dtype change needs
+//!   anyway; the core stores f32). Any other dtype, ndim or shape raises
+//!   `InvalidInputError` naming the argument.
 //! - Outputs are freshly allocated numpy arrays that take ownership of the
 //!   core's `Vec`s (no copy).
 

@@ -20,6 +20,20 @@ use numpy::{
 use pyo3::prelude::*;
 use std::sync::{Arc, Mutex};
 
+/// A non-negative integer argument: Python ints are signed, so a negative value
+/// must become an error naming the argument, not an OverflowError.
+fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
+    T::try_from(value).map_err(|_| {
+        invalid(
+            name,
+            format!("must be a non-negative integer in range, got {value}"),
+        )
+    })
+}
+
+/// Upper bound for `set_num_threads`: beyond this it is a typo, not a machine.
+const MAX_THREADS: i64 = 1024;
+
 static POOL: Mutex<Option<Arc<rayon::ThreadPool>>> = Mutex::new(None);
 
 fn build_pool(n: usize) -> PyResult<Arc<rayon::ThreadPool>> {
@@ -69,11 +83,14 @@ fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -
 /// Set the number of worker threads the core uses (>= 1). Results do not
 /// depend on it; only speed does.
 #[pyfunction]
-fn set_num_threads(n: usize) -> PyResult<()> {
-    if n == 0 {
-        return Err(invalid("n", "must be >= 1"));
+fn set_num_threads(n: i64) -> PyResult<()> {
+    if !(1..=MAX_THREADS).contains(&n) {
+        return Err(invalid(
+            "n",
+            format!("must be in 1..={MAX_THREADS}, got {n}"),
+        ));
     }
-    let p = build_pool(n)?;
+    let p = build_pool(count(n, "n")?)?;
     *POOL
         .lock()
         .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
@@ -119,8 +136,8 @@ fn depth_to_points<'py>(
     depth_scale: f64,
     min_depth_m: f64,
     max_depth_m: f64,
-    border_px: u32,
-    stride: u32,
+    border_px: i64,
+    stride: i64,
 ) -> PyResult<PointsAndIndices<'py>> {
     let arr = depth
         .cast::<PyUntypedArray>()
@@ -132,6 +149,16 @@ fn depth_to_points<'py>(
         ));
     }
     let (h, w) = (arr.shape()[0], arr.shape()[1]);
+    if h == 0 || w == 0 {
+        return Err(invalid("depth", format!("empty image: size {w}x{h}")));
+    }
+    if !arr.is_c_contiguous() {
+        // A Fortran-ordered or transposed view is contiguous too, but not row-major.
+        return Err(invalid(
+            "depth",
+            "array must be C-contiguous (use np.ascontiguousarray)",
+        ));
+    }
     let (width, height) = (
         u32::try_from(w).map_err(|_| invalid("depth", "image too wide"))?,
         u32::try_from(h).map_err(|_| invalid("depth", "image too tall"))?,
@@ -175,8 +202,8 @@ fn depth_to_points<'py>(
         depth_scale,
         min_depth_m,
         max_depth_m,
-        border_px,
-        stride,
+        border_px: count(border_px, "border_px")?,
+        stride: count(stride, "stride")?,
     };
     let cloud = run(py, || pg_core::depth::depth_to_points(image, &intr, &opts))?;
     Ok((
@@ -211,9 +238,9 @@ fn segment_plane<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     distance_threshold: f64,
-    max_iterations: usize,
+    max_iterations: i64,
     confidence: f64,
-    seed: u64,
+    seed: i64,
     prior_normal: Option<&Bound<'py, PyAny>>,
     max_angle_deg: f64,
     viewpoint: Option<&Bound<'py, PyAny>>,
@@ -222,9 +249,9 @@ fn segment_plane<'py>(
     let pts = p.as_slice("points")?;
     let opts = pg_core::plane::PlaneOptions {
         distance_threshold,
-        max_iterations,
+        max_iterations: count(max_iterations, "max_iterations")?,
         confidence,
-        seed,
+        seed: count(seed, "seed")?,
         prior_normal: prior_normal
             .map(|g| vector::<3>(g, "prior_normal"))
             .transpose()?,
@@ -335,10 +362,11 @@ fn dbscan<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     eps: f64,
-    min_points: usize,
+    min_points: i64,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
+    let min_points: usize = count(min_points, "min_points")?;
     let c = run(py, || pg_core::cluster::dbscan(pts, eps, min_points))?;
     Ok(PyArray1::from_vec(py, c.labels))
 }
@@ -346,16 +374,28 @@ fn dbscan<'py>(
 /// Euclidean clustering (connected components within `eps`), clusters of
 /// min_size..=max_size points; others labelled -1. Returns labels (N,) int32.
 #[pyfunction]
-#[pyo3(signature = (points, eps, *, min_size=1, max_size=usize::MAX))]
+#[pyo3(signature = (points, eps, *, min_size=1, max_size=None))]
 fn euclidean_clusters<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     eps: f64,
-    min_size: usize,
-    max_size: usize,
+    min_size: i64,
+    max_size: Option<i128>,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
+    let min_size: usize = count(min_size, "min_size")?;
+    // "No upper bound" is None; any huge value means the same.
+    let max_size = match max_size {
+        None => usize::MAX,
+        Some(v) if v < 0 => {
+            return Err(invalid(
+                "max_size",
+                format!("must be non-negative, got {v}"),
+            ));
+        }
+        Some(v) => usize::try_from(v).unwrap_or(usize::MAX),
+    };
     let c = run(py, || {
         pg_core::cluster::euclidean_clusters(pts, eps, min_size, max_size)
     })?;
@@ -367,11 +407,12 @@ fn euclidean_clusters<'py>(
 fn statistical_outlier_removal<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    nb_neighbors: usize,
+    nb_neighbors: i64,
     std_ratio: f64,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
+    let nb_neighbors: usize = count(nb_neighbors, "nb_neighbors")?;
     let kept = run(py, || {
         pg_core::outlier::statistical_outlier_removal(pts, nb_neighbors, std_ratio)
     })?;
@@ -444,8 +485,8 @@ fn fit_primitives<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
-    seed: u64,
-    iterations: usize,
+    seed: i64,
+    iterations: i64,
     threshold: f64,
 ) -> PyResult<Bound<'py, pyo3::types::PyList>> {
     use pg_core::fit::{
@@ -455,6 +496,7 @@ fn fit_primitives<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
+    let (seed, iterations): (u64, usize) = (count(seed, "seed")?, count(iterations, "iterations")?);
     let opts = FitOptions {
         seed,
         iterations,
