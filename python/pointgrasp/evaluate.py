@@ -10,9 +10,10 @@ Fig. 6):
 - recall: matched / ground-truth objects with at least ``min_visible_px`` depth pixels
   that are not cut by the image border; precision: matched / detections;
 - grasp-width error: predicted width minus the true width *along the predicted axis
-  through the predicted grasp centre* — the chord of the object's footprint (convex
-  hull of its vertical projection) on that line; for convex objects this is exactly the
-  object's extent there (for a banana it is the hull's) — RMSE, mean and std, in cm;
+  through the predicted grasp centre*: for YCB meshes the extent of the mesh's
+  cross-section by the vertical plane along that line (a banana's local thickness);
+  for procedural objects the chord of the footprint (convex hull of the vertical
+  projection), exact for their convex shapes — RMSE, mean and std, in cm;
 - grasp-point distance to the true surface: horizontal distance of each grasp point to
   the footprint boundary, cm;
 - axis angle to the table: asin |axis · n|, degrees.
@@ -267,6 +268,38 @@ def _match(
     return best[1] if best else None
 
 
+_MESHES: dict[str, Any] = {}
+
+
+def _world_mesh(
+    static: dict[str, Any],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]] | None:
+    """A YCB object's mesh in the world frame (cached per name); None for
+    procedural objects (convex footprints: the hull chord is exact) or when the
+    mesh does not land on the recorded footprint."""
+    if static.get("source") != "ycb":
+        return None
+    name = str(static["name"])
+    if name not in _MESHES:
+        try:
+            from pointgrasp.synth import load_ycb
+
+            _MESHES[name] = load_ycb(name).mesh
+        except (ValueError, OSError):
+            _MESHES[name] = None
+    m = _MESHES[name]
+    if m is None:
+        return None
+    wfo = np.asarray(static["world_from_object"], dtype=np.float64)
+    v = np.asarray(m.vertices_m, dtype=np.float64) @ wfo[:3, :3].T + wfo[:3, 3]
+    hull = np.asarray(static["footprint_hull_world"], dtype=np.float64)
+    if np.any(np.abs(v[:, :2].min(axis=0) - hull.min(axis=0)) > 2e-3) or np.any(
+        np.abs(v[:, :2].max(axis=0) - hull.max(axis=0)) > 2e-3
+    ):
+        return None
+    return v, np.asarray(m.triangles, dtype=np.uint32)
+
+
 def _score(
     obj: dict[str, Any],
     static: dict[str, Any],
@@ -279,9 +312,16 @@ def _score(
     axis_w = r @ np.asarray(obj["axis"], dtype=np.float64)
     centre_w = gp_w.mean(axis=0)
     poly = np.asarray(static["footprint_hull_world"], dtype=np.float64)
-    true_w = (
-        chord_length(poly, centre_w[:2], axis_w[:2]) if np.linalg.norm(axis_w[:2]) > 1e-9 else 0.0
-    )
+    axis_xy = axis_w[:2] / max(float(np.linalg.norm(axis_w[:2])), 1e-12)
+    mesh = _world_mesh(static)
+    if mesh is not None:
+        # The mesh's own cross-section along the grasp line: right for a banana,
+        # whose footprint hull is much wider than the banana.
+        from pointgrasp.synth.geometry import _slice_extent
+
+        true_w = _slice_extent(mesh[0], mesh[1], centre_w[:2], axis_xy)
+    else:
+        true_w = chord_length(poly, centre_w[:2], axis_xy)
     surf = float(np.mean([_distance_to_polygon(poly, p[:2]) for p in gp_w]))
     angle = math.degrees(
         math.asin(min(1.0, abs(float(axis_w[2])) / max(float(np.linalg.norm(axis_w)), 1e-12)))

@@ -580,13 +580,24 @@ class Pipeline:
         its narrow side. The width is the trimmed extent of the points along the
         chosen axis, measured directly rather than read off a rotated box."""
         long_m, short_m = float(box.extent[0]), float(box.extent[1])
+        p = pts.astype(np.float64)
         axis = lateral
+        along = np.cross(_unit(box.rotation[:, 2]), lateral)
         if long_m > self.config.shape.irregular_elongation_ratio * short_m:
             axis = box.rotation[:, 1] if box.rotation[:, 1] @ lateral >= 0 else -box.rotation[:, 1]
-        t = (pts.astype(np.float64) - box.center) @ axis
+            along = box.rotation[:, 0]
+        # Grip where the object is, not at its box's centre (which for a banana
+        # lies beside it): the slice of points across the grasp line through the
+        # median position along the other axis.
+        s = (p - box.center) @ along
+        mid = float(np.median(s))
+        slab = p[np.abs(s - mid) <= max(0.1 * long_m, 0.004)]
+        if len(slab) < 20:
+            slab = p
+        t = (slab - box.center) @ axis
         lo, hi = np.quantile(t, [FOOTPRINT_TRIM, 1 - FOOTPRINT_TRIM])
         width = float(hi - lo) / (1 - 2 * FOOTPRINT_TRIM)
-        center = np.asarray(box.center, dtype=np.float64) + axis * float(lo + hi) / 2
+        center = np.asarray(box.center, dtype=np.float64) + along * mid + axis * float(lo + hi) / 2
         return "irregular", center, axis, width, 0.5
 
     def _box_grasp(
