@@ -72,9 +72,13 @@ test-python: $(VENV)/.built ## pytest
 test: install lint test-rust test-python ## Set up, lint, and run every test
 
 .PHONY: bench
-bench: install ## criterion benches + timings against Open3D
+bench: install ## criterion benches + timings against Open3D, renderer, pipeline, live loop
 	cargo bench -p pg-core
 	$(PY) benches/vs_open3d.py
+	$(PY) benches/render_vs_open3d.py
+	$(PY) benches/pipeline_vs_open3d.py
+	$(PY) benches/loop_latency.py
+	@if [ -f benches/segmentation.py ]; then $(PY) benches/segmentation.py; fi
 
 .PHONY: clean
 clean: ## Remove build outputs (keeps .venv)
