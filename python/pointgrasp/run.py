@@ -295,6 +295,27 @@ class _Rerun:
 
         rr = self.rr
         rr.set_time("frame", sequence=int(frame.stem) if frame.stem.isdigit() else 0)
+        intr = frame.intrinsics
+        # The depth image under a pinhole is shown by rerun as the point cloud.
+        rr.log(
+            "camera",
+            rr.Pinhole(
+                focal_length=[intr.fx, intr.fy],
+                principal_point=[intr.cx, intr.cy],
+                width=intr.width,
+                height=intr.height,
+            ),
+        )
+        rr.log("camera/depth", rr.DepthImage(frame.depth, meter=frame.depth_scale))
+        if result.objects:
+            rr.log(
+                "objects/centroids",
+                rr.Points3D(
+                    [o.centroid for o in result.objects],
+                    radii=0.006,
+                    labels=[f"#{o.id} {o.shape} {o.width * 100:.1f} cm" for o in result.objects],
+                ),
+            )
         for o in result.objects:
             rr.log(
                 f"objects/{o.id}/grasp",
