@@ -118,7 +118,9 @@ class ShapeConfig:
 
 @dataclass
 class HandleConfig:
-    #: "simple" only, or "auto": run the handle segmenter when one is configured.
+    #: "simple": shape-based grasps only; "auto": every object also goes through
+    #: the handle segmenter (the shipped ONNX model, or model_path) and objects
+    #: with a compact handle are gripped on it (mode "handle").
     mode: str = "simple"
     model_path: str | None = None
     min_handle_points: int = 30

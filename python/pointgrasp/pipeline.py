@@ -142,6 +142,11 @@ class Pipeline:
     ):
         self.config = config or PipelineConfig()
         self.config.validate()
+        if segmenter is None and self.config.handle.mode == "auto":
+            # The shipped ONNX model (or handle.model_path); loaded on first use.
+            from pointgrasp.segmentation import OnnxPartSegmenter
+
+            segmenter = OnnxPartSegmenter(self.config.handle.model_path)
         self.segmenter = segmenter
 
     # ---- public ---------------------------------------------------------------
