@@ -30,6 +30,7 @@ __all__ = [
     "plane_aligned_box",
     "plane_coordinates",
     "plane_hull",
+    "pointnet_indices",
     "points_near",
     "prism_crop",
     "segment_plane",
@@ -119,6 +120,9 @@ def farthest_point_sampling(points: _F32 | _F64, m: int, *, start_index: int = 0
 def ball_query(points: _F32 | _F64, queries: _F32 | _F64, radius_m: float, k: int) -> _I64: ...
 def three_nn(known: _F32 | _F64, queries: _F32 | _F64) -> tuple[_I64, _F32]: ...
 def nearest_neighbour(known: _F32 | _F64, queries: _F32 | _F64) -> _I64: ...
+def pointnet_indices(
+    points: _F32, levels: Sequence[tuple[int, float, int]]
+) -> dict[str, _I64 | _F32]: ...
 
 # ---- rendering (issue 3: synthetic RGB-D scenes) ---------------------------------
 @final

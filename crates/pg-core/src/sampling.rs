@@ -235,6 +235,60 @@ pub fn three_nn(known: &[Point3], queries: &[Point3]) -> Result<(Vec<u32>, Vec<f
     Ok((idx, w))
 }
 
+/// One set-abstraction level of [`pointnet_indices`]: `m` centroids, `k`
+/// neighbours within `radius`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Level {
+    pub m: usize,
+    pub radius: f64,
+    pub k: usize,
+}
+
+/// Every index a PointNet++ SSG network needs for one object, level by
+/// level: `centers[l]` (m_l), `groups[l]` (m_l × k_l, row-major) into the
+/// points of level l (level 0 = the input), and for feature propagation
+/// `fp_index[l]` / `fp_weight[l]` (n_l × 3) from level l+1 to level l.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LevelIndices {
+    pub centers: Vec<Vec<u32>>,
+    pub groups: Vec<Vec<u32>>,
+    pub fp_index: Vec<Vec<u32>>,
+    pub fp_weight: Vec<Vec<f32>>,
+}
+
+/// [`farthest_point_sampling`] (start index 0), [`ball_query`] and
+/// [`three_nn`] for every level of every object in one call, parallel over
+/// objects: exactly what calling them one by one gives.
+///
+/// # Errors
+/// As the three functions; also [`PgError::InvalidArgument`] for no levels.
+pub fn pointnet_indices(objects: &[&[Point3]], levels: &[Level]) -> Result<Vec<LevelIndices>> {
+    if levels.is_empty() {
+        return Err(PgError::invalid("levels", "need at least one level"));
+    }
+    objects
+        .par_iter()
+        .map(|pts| {
+            let mut out = LevelIndices::default();
+            let mut level_pts: Vec<Vec<Point3>> = vec![pts.to_vec()];
+            for lv in levels {
+                let prev = &level_pts[level_pts.len() - 1];
+                let centers = farthest_point_sampling(prev, lv.m, 0)?;
+                let cpts: Vec<Point3> = centers.iter().map(|&i| prev[i as usize]).collect();
+                out.groups.push(ball_query(prev, &cpts, lv.radius, lv.k)?);
+                out.centers.push(centers);
+                level_pts.push(cpts);
+            }
+            for l in 0..levels.len() {
+                let (idx, w) = three_nn(&level_pts[l + 1], &level_pts[l])?;
+                out.fp_index.push(idx);
+                out.fp_weight.push(w);
+            }
+            Ok(out)
+        })
+        .collect()
+}
+
 /// For every query, the index of its nearest `known` point (exact; ties to
 /// the lower index). Same grid as [`three_nn`] with cells sized for one
 /// neighbour: O(K) build, O(1) expected per query, parallel over queries.
@@ -602,6 +656,35 @@ mod tests {
             assert_eq!(got[qi] as usize, want, "query {qi}");
         }
         assert!(nearest_index(&[], &queries).is_err());
+    }
+
+    #[test]
+    fn pointnet_indices_equal_the_separate_calls() {
+        let a = cloud(300, 41);
+        let b = cloud(300, 43);
+        let levels = [
+            Level {
+                m: 64,
+                radius: 0.05,
+                k: 8,
+            },
+            Level {
+                m: 16,
+                radius: 0.1,
+                k: 4,
+            },
+        ];
+        let got = pointnet_indices(&[&a, &b], &levels).unwrap();
+        for (pts, li) in [&a, &b].into_iter().zip(&got) {
+            let c0 = farthest_point_sampling(pts, 64, 0).unwrap();
+            let p1: Vec<Point3> = c0.iter().map(|&i| pts[i as usize]).collect();
+            assert_eq!(li.groups[0], ball_query(pts, &p1, 0.05, 8).unwrap());
+            let c1 = farthest_point_sampling(&p1, 16, 0).unwrap();
+            let p2: Vec<Point3> = c1.iter().map(|&i| p1[i as usize]).collect();
+            assert_eq!(li.centers, vec![c0, c1]);
+            assert_eq!(li.fp_index[1], three_nn(&p2, &p1).unwrap().0);
+        }
+        assert!(pointnet_indices(&[&a], &[]).is_err());
     }
 
     #[test]

@@ -9,8 +9,9 @@
 use crate::arrays;
 use crate::errors::invalid;
 use crate::run;
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 /// `(indices (Q, 3) int64, weights (Q, 3) float32)` of `three_nn`.
 type NeighboursOut<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f32>>);
@@ -96,10 +97,84 @@ fn nearest_neighbour<'py>(
     Ok(PyArray1::from_vec(py, to_i64(idx)))
 }
 
+/// All PointNet++ indices for a batch of objects in one call: `points`
+/// (B, N, 3) float32 (C-contiguous), `levels` a sequence of
+/// `(m, radius, k)`. Returns a dict of int64 / float32 arrays named as the
+/// ONNX graph inputs: `sa{l}_centers` (B, m), `sa{l}_groups` (B, m, k),
+/// `fp{l}_index` / `fp{l}_weight` (B, n_{l-1}, 3), l = 1..L. Parallel over
+/// objects; identical to the separate functions.
+#[pyfunction]
+fn pointnet_indices<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray3<'py, f32>,
+    levels: Vec<(usize, f64, usize)>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let shape = points.shape().to_vec();
+    if shape[2] != 3 {
+        return Err(invalid(
+            "points",
+            format!("expected shape (B, N, 3), got {shape:?}"),
+        ));
+    }
+    let flat = points.as_slice().map_err(|_| {
+        invalid(
+            "points",
+            "array must be C-contiguous (use np.ascontiguousarray)",
+        )
+    })?;
+    let all = pg_core::as_points(flat, "points").map_err(crate::errors::to_py)?;
+    let (b, n) = (shape[0], shape[1]);
+    let objects: Vec<&[pg_core::Point3]> = (0..b).map(|i| &all[i * n..(i + 1) * n]).collect();
+    let lv: Vec<pg_core::sampling::Level> = levels
+        .iter()
+        .map(|&(m, radius, k)| pg_core::sampling::Level { m, radius, k })
+        .collect();
+    let out = run(py, || pg_core::sampling::pointnet_indices(&objects, &lv))?;
+    let d = PyDict::new(py);
+    let mut sizes = vec![n];
+    sizes.extend(lv.iter().map(|l| l.m));
+    for (l, level) in lv.iter().enumerate() {
+        let centers: Vec<i64> = out
+            .iter()
+            .flat_map(|o| o.centers[l].iter().map(|&i| i64::from(i)))
+            .collect();
+        let groups: Vec<i64> = out
+            .iter()
+            .flat_map(|o| o.groups[l].iter().map(|&i| i64::from(i)))
+            .collect();
+        let fp_index: Vec<i64> = out
+            .iter()
+            .flat_map(|o| o.fp_index[l].iter().map(|&i| i64::from(i)))
+            .collect();
+        let fp_weight: Vec<f32> = out
+            .iter()
+            .flat_map(|o| o.fp_weight[l].iter().copied())
+            .collect();
+        d.set_item(
+            format!("sa{}_centers", l + 1),
+            PyArray1::from_vec(py, centers).reshape([b, level.m])?,
+        )?;
+        d.set_item(
+            format!("sa{}_groups", l + 1),
+            PyArray1::from_vec(py, groups).reshape([b, level.m, level.k])?,
+        )?;
+        d.set_item(
+            format!("fp{}_index", l + 1),
+            PyArray1::from_vec(py, fp_index).reshape([b, sizes[l], 3])?,
+        )?;
+        d.set_item(
+            format!("fp{}_weight", l + 1),
+            PyArray1::from_vec(py, fp_weight).reshape([b, sizes[l], 3])?,
+        )?;
+    }
+    Ok(d)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(farthest_point_sampling, m)?)?;
     m.add_function(wrap_pyfunction!(ball_query, m)?)?;
     m.add_function(wrap_pyfunction!(three_nn, m)?)?;
     m.add_function(wrap_pyfunction!(nearest_neighbour, m)?)?;
+    m.add_function(wrap_pyfunction!(pointnet_indices, m)?)?;
     Ok(())
 }

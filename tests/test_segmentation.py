@@ -1,0 +1,202 @@
+"""The ONNX handle segmenter: the shipped model on a synthetic mug, bad model
+files, tiny and degenerate objects, batching and the pipeline hook."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper
+
+from pointgrasp.config import PipelineConfig
+from pointgrasp.io import Intrinsics
+from pointgrasp.pipeline import ObjectCloud, Pipeline
+from pointgrasp.segmentation import (
+    DEFAULT_ARCH,
+    MODEL_PATH,
+    ModelError,
+    OnnxPartSegmenter,
+    prepare_object,
+    resample_indices,
+    table_frame,
+)
+
+pytestmark = pytest.mark.skipif(
+    not MODEL_PATH.is_file(), reason=f"shipped model {MODEL_PATH} missing"
+)
+
+INTR = Intrinsics.d435()
+
+
+@pytest.fixture(scope="module")
+def segmenter():
+    return OnnxPartSegmenter().load()
+
+
+@pytest.fixture(scope="module")
+def mug_frame():
+    """A procedural mug alone on the table, its handle side-on to a wrist
+    camera 0.35 m away, rendered with the D435 noise model."""
+    from pointgrasp.synth.geometry import look_at
+    from pointgrasp.synth.meshes import mug
+    from pointgrasp.synth.scene import render_frame, scene_from_objects
+
+    model = mug()
+    yaw = math.radians(-20)  # handle on +x, turned a little toward the camera (-y)
+    pose = np.eye(4)
+    pose[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    scene = scene_from_objects([(model, pose)])
+    aim = np.array([0.0, 0.0, 0.05])
+    el, az = math.radians(45), math.radians(0)
+    eye = aim + 0.35 * np.array(
+        [math.cos(el) * math.sin(az), -math.cos(el) * math.cos(az), math.sin(el)]
+    )
+    frame = render_frame(scene, look_at(eye, aim), intrinsics=INTR, rng=np.random.default_rng(1))
+    return frame
+
+
+def _mug_cloud(frame):
+    from pointgrasp.train.data import crops_from_frame
+
+    cfg = PipelineConfig()
+    cfg.handle.mode = "auto"
+    crops = crops_from_frame(
+        frame.depth_m, frame.labels, frame.gt, {1: ("mug", "procedural")}, INTR, cfg
+    )
+    crops = [c for c in crops if c.name == "mug"]
+    assert crops, "the pipeline found no mug"
+    return max(crops, key=lambda c: int(c.labels.sum()))
+
+
+def test_shipped_model_labels_the_mug_handle(segmenter, mug_frame):
+    crop = _mug_cloud(mug_frame)
+    assert crop.labels.sum() > 100, "the test view must show the handle"
+    (pred,) = segmenter.segment([ObjectCloud(crop.points, crop.plane)])
+    assert pred.shape == crop.labels.shape and pred.dtype == np.uint8
+    gt, pr = crop.labels.astype(bool), pred.astype(bool)
+    iou = (gt & pr).sum() / (gt | pr).sum()
+    assert iou >= 0.8, f"handle IoU {iou:.3f}"
+
+
+def test_pipeline_switches_the_mug_to_handle_mode(segmenter, mug_frame):
+    cfg = PipelineConfig()
+    cfg.handle.mode = "auto"
+    res = Pipeline(cfg, segmenter=segmenter).process(
+        mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
+    )
+    assert any(o.mode == "handle" for o in res.objects), [o.mode for o in res.objects]
+
+
+def test_batched_equals_one_by_one(segmenter, mug_frame):
+    crop = _mug_cloud(mug_frame)
+    rng = np.random.default_rng(0)
+    other = (rng.normal(size=(500, 3)) * 0.02 + crop.points.mean(axis=0) + [0.1, 0, 0]).astype(
+        np.float32
+    )
+    objs = [ObjectCloud(crop.points, crop.plane), ObjectCloud(other, crop.plane)]
+    batched = segmenter.segment(objs)
+    single = [segmenter.segment([o])[0] for o in objs]
+    for a, b in zip(batched, single):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(segmenter.segment(objs)[0], batched[0])  # deterministic
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 300])
+def test_objects_smaller_than_the_network_input_are_padded(segmenter, n):
+    rng = np.random.default_rng(n)
+    pts = (rng.normal(size=(n, 3)) * 0.01 + [0, 0, 0.4]).astype(np.float32)
+    (labels,) = segmenter.segment([ObjectCloud(pts, np.array([0.0, -0.7071, -0.7071, 0.3]))])
+    assert labels.shape == (n,)
+
+
+def test_non_finite_points_are_labelled_body(segmenter):
+    pts = (np.random.default_rng(0).normal(size=(50, 3)) * 0.01 + [0, 0, 0.4]).astype(np.float32)
+    pts[3] = np.nan
+    (labels,) = segmenter.segment([ObjectCloud(pts, np.array([0.0, -0.7071, -0.7071, 0.3]))])
+    assert labels.shape == (50,) and labels[3] == 0
+
+
+def test_empty_frame(segmenter):
+    assert segmenter.segment([]) == []
+
+
+def test_resampling_is_deterministic_and_covers_small_clouds():
+    a = resample_indices(10, 1024)
+    np.testing.assert_array_equal(a, resample_indices(10, 1024))
+    assert set(a.tolist()) == set(range(10))
+    b = resample_indices(5000, 1024)
+    assert len(set(b.tolist())) == 1024
+
+
+def test_table_frame_puts_z_on_the_plane_normal():
+    plane = np.array([0.0, -0.6, -0.8, 0.3])
+    pts = np.array([[0.0, 0.1, 0.5], [0.05, 0.1, 0.45]], np.float32)
+    rot, origin = table_frame(pts, plane)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(rot[2], plane[:3], atol=1e-12)
+    np.testing.assert_allclose(origin @ plane[:3] + plane[3], 0.0, atol=1e-12)
+    local = (pts - origin) @ rot.T
+    np.testing.assert_allclose(
+        local[:, 2], pts @ plane[:3] + plane[3], atol=1e-6
+    )  # height above the table
+    po = prepare_object(pts, plane)
+    assert po.inputs["points"].shape == (DEFAULT_ARCH.num_points, 3)
+
+
+def test_corrupt_model_raises_at_load(tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"this is not a protobuf" * 10)
+    seg = OnnxPartSegmenter(bad)  # lazy: nothing happens yet
+    with pytest.raises(ModelError, match="not a loadable ONNX model"):
+        seg.load()
+    with pytest.raises(ModelError):
+        seg.segment([ObjectCloud(np.zeros((3, 3), np.float32), np.array([0, 0, 1.0, 0]))])
+
+
+def test_missing_model_raises(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        OnnxPartSegmenter(tmp_path / "nope.onnx").load()
+
+
+def test_model_without_metadata_raises(tmp_path):
+    x = helper.make_tensor_value_info("points", TensorProto.FLOAT, ["batch", 1024, 3])
+    y = helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 1024, 3])
+    g = helper.make_graph([helper.make_node("Identity", ["points"], ["logits"])], "g", [x], [y])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    path = tmp_path / "other.onnx"
+    onnx.save(m, str(path))
+    with pytest.raises(ModelError, match="metadata"):
+        OnnxPartSegmenter(path).load()
+
+
+def test_wrong_shaped_model_raises(tmp_path):
+    m = onnx.load(str(MODEL_PATH))
+    m.graph.input[0].type.tensor_type.shape.dim[1].dim_value = 512  # points: (batch, 512, 3)
+    path = tmp_path / "wrong.onnx"
+    onnx.save(m, str(path))
+    with pytest.raises(ModelError):
+        OnnxPartSegmenter(path).load()
+
+
+def test_wrong_input_names_raise(tmp_path):
+    m = onnx.load(str(MODEL_PATH))
+    old = m.graph.input[1].name
+    m.graph.input[1].name = "renamed"
+    for node in m.graph.node:
+        node.input[:] = ["renamed" if i == old else i for i in node.input]
+    path = tmp_path / "renamed.onnx"
+    onnx.save(m, str(path))
+    with pytest.raises(ModelError, match="inputs"):
+        OnnxPartSegmenter(path).load()
+
+
+def test_segmenter_from_config():
+    from pointgrasp.config import HandleConfig
+    from pointgrasp.segmentation import segmenter_from_config
+
+    assert segmenter_from_config(HandleConfig()) is None
+    seg = segmenter_from_config(HandleConfig(mode="auto"))
+    assert isinstance(seg, OnnxPartSegmenter) and seg.model_path == MODEL_PATH
