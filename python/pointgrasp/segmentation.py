@@ -235,6 +235,15 @@ def _local_and_sample(points: F32, plane: npt.ArrayLike, arch: Arch) -> tuple[F3
     return local, resample_indices(len(local), arch.num_points)
 
 
+def _sampled_local(points: F32, plane: npt.ArrayLike, arch: Arch) -> tuple[I64, F32]:
+    """(sample indices, network coordinates of the sampled points only):
+    the same values as ``_local_and_sample`` without transforming every point."""
+    rot, origin = table_frame(points, plane)
+    sample = resample_indices(len(points), arch.num_points)
+    xyz = ((points[sample].astype(np.float64) - origin) @ rot.T / arch.scale_m).astype(np.float32)
+    return sample, xyz
+
+
 def prepare_object(points: F32, plane: npt.ArrayLike, arch: Arch = DEFAULT_ARCH) -> PreparedObject:
     """Table frame, scale, deterministic resampling and level indices for one
     object (``points`` (n >= 1, 3) finite, camera frame)."""
@@ -363,24 +372,28 @@ class OnnxPartSegmenter:
         arch = self.arch
         assert arch is not None
         probs: list[F32 | None] = [None] * len(objects)
-        prepared: list[tuple[int, npt.NDArray[np.bool_], PreparedObject]] = []
+        prepared: list[tuple[int, npt.NDArray[np.bool_], F32, I64, F32]] = []
         for i, o in enumerate(objects):
             pts = np.asarray(o.points, dtype=np.float32).reshape(-1, 3)
             finite: npt.NDArray[np.bool_] = np.asarray(np.isfinite(pts).all(axis=1))
             if not finite.any():
                 probs[i] = np.zeros(len(pts), dtype=np.float32)
                 continue
-            local, sample = _local_and_sample(np.ascontiguousarray(pts[finite]), o.plane, arch)
-            prepared.append((i, finite, PreparedObject(local, sample)))
+            kept = np.ascontiguousarray(pts[finite])
+            sample, xyz = _sampled_local(kept, o.plane, arch)
+            prepared.append((i, finite, kept, sample, xyz))
         if prepared:
-            xyz = np.ascontiguousarray(np.stack([p.local[p.sample] for _, _, p in prepared]))
-            feed = {"points": xyz, **_core.pointnet_indices(xyz, _levels(arch))}
+            batch = np.ascontiguousarray(np.stack([p[4] for p in prepared]))
+            feed = {"points": batch, **_core.pointnet_indices(batch, _levels(arch))}
             (logits,) = self._session.run(["logits"], feed)
             ph = _softmax_handle(logits)
-            for (i, finite, p), row in zip(prepared, ph):
-                sampled = np.ascontiguousarray(p.local[p.sample])
+            for (i, finite, kept, sample, _), row in zip(prepared, ph):
+                # Nearest sampled point in the camera frame: the table frame is
+                # a rotation and a uniform scale away, so the neighbours agree.
                 full = np.zeros(len(finite), dtype=np.float32)
-                full[finite] = row[_core.nearest_neighbour(sampled, p.local)]
+                full[finite] = row[
+                    _core.nearest_neighbour(np.ascontiguousarray(kept[sample]), kept)
+                ]
                 probs[i] = full
         return [p if p is not None else np.zeros(0, np.float32) for p in probs]
 
