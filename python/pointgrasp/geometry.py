@@ -11,12 +11,15 @@ for its semantics and reference.
 """
 
 from pointgrasp._core import (
+    ball_query,
     convex_hull_2d,
     dbscan,
     depth_to_points,
     euclidean_clusters,
+    farthest_point_sampling,
     fit_primitives,
     get_num_threads,
+    nearest_neighbour,
     pca,
     pca_box,
     plane_aligned_box,
@@ -27,16 +30,20 @@ from pointgrasp._core import (
     segment_plane,
     set_num_threads,
     statistical_outlier_removal,
+    three_nn,
     voxel_down_sample,
 )
 
 __all__ = [
+    "ball_query",
     "convex_hull_2d",
     "dbscan",
     "depth_to_points",
     "euclidean_clusters",
+    "farthest_point_sampling",
     "fit_primitives",
     "get_num_threads",
+    "nearest_neighbour",
     "pca",
     "pca_box",
     "plane_aligned_box",
@@ -47,5 +54,6 @@ __all__ = [
     "segment_plane",
     "set_num_threads",
     "statistical_outlier_removal",
+    "three_nn",
     "voxel_down_sample",
 ]
