@@ -10,7 +10,6 @@ writes it, so the two cannot drift. Everything is in the camera frame
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -145,7 +144,3 @@ class FrameResult:
             )
         plane = np.array(data["plane"]) if data["plane"] is not None else None
         return FrameResult(data["frame"], plane, objs, dict(data.get("timings_ms", {})))
-
-
-def finite_or_zero(x: float) -> float:
-    return x if math.isfinite(x) else 0.0
