@@ -72,9 +72,16 @@ def _unit(v: F64) -> F64:
     return v / n if n > 1e-12 else v
 
 
-def _sigma_m(z_m: float, fx_px: float = 450.0) -> float:
-    """D435 axial depth noise at range z (facts.md)."""
-    return z_m * z_m * D435_SUBPIXEL_PX / (fx_px * D435_BASELINE_M)
+def _sigma_m(z_m: npt.ArrayLike, fx_px: float = 450.0) -> npt.NDArray[np.float64]:
+    """D435 axial depth noise at range z (facts.md), elementwise."""
+    z = np.asarray(z_m, dtype=np.float64)
+    return z * z * D435_SUBPIXEL_PX / (fx_px * D435_BASELINE_M)
+
+
+def _heights(points: npt.ArrayLike, plane: F64) -> npt.NDArray[np.float64]:
+    """Signed heights above ``plane`` (positive toward the camera), in metres."""
+    norm = float(np.linalg.norm(plane[:3]))
+    return np.asarray(points, dtype=np.float64) @ (plane[:3] / norm) + plane[3] / norm
 
 
 #: Footprint extents are trimmed quantiles, not min/max: the hull of noisy
@@ -254,8 +261,7 @@ class Pipeline:
         )
         # Range-adaptive floor: near the camera the D435 resolves a fork 3 mm
         # thick; far away the table's own noise would pass a fixed low bar.
-        n_unit = plane[:3] / np.linalg.norm(plane[:3])
-        h = pts[above].astype(np.float64) @ n_unit + plane[3] / np.linalg.norm(plane[:3])
+        h = _heights(pts[above], plane)
         above = above[h >= self._min_height(pts[above, 2])]
         t = lap("crop", t)
         objects: list[ObjectResult] = []
@@ -291,8 +297,6 @@ class Pipeline:
         h_img, w_img = depth.shape
         s = cfg.coarse.stride_px * cfg.depth.stride
         b = cfg.depth.border_px
-        n = plane[:3] / np.linalg.norm(plane[:3])
-        d = plane[3] / np.linalg.norm(plane[:3])
         valid = labels >= 0
         if not valid.any():
             return []
@@ -330,7 +334,7 @@ class Pipeline:
             )
             if len(roi_pts) == 0:
                 continue
-            height = roi_pts.astype(np.float64) @ n + d
+            height = _heights(roi_pts, plane)
             band = np.flatnonzero(
                 (height >= self._min_height(roi_pts[:, 2])) & (height <= cfg.prism.max_height_m)
             )
@@ -479,10 +483,7 @@ class Pipeline:
         """Lowest height above the table that counts as an object at range z:
         ``max(prism.min_height_m, prism.noise_sigmas * sigma(z))``."""
         p = self.config.prism
-        z = np.asarray(z_m, dtype=np.float64)
-        return np.maximum(
-            p.min_height_m, p.noise_sigmas * z * z * D435_SUBPIXEL_PX / (450.0 * D435_BASELINE_M)
-        )
+        return np.maximum(p.min_height_m, p.noise_sigmas * _sigma_m(z_m))
 
     def _truncated(self, obj: F32, opix: npt.NDArray[np.uint32], shape: tuple[int, ...]) -> bool:
         cfg = self.config
@@ -503,7 +504,7 @@ class Pipeline:
             pts, plane, seed=cfg.seed, iterations=cfg.fit_iterations, threshold=cfg.fit_threshold_m
         )
         # Sensor noise at this range sets how small a residual can be.
-        sigma = _sigma_m(float(np.median(pts[:, 2])))
+        sigma = float(_sigma_m(np.median(pts[:, 2])))
         candidates = [
             f
             for f in fits
@@ -564,9 +565,7 @@ class Pipeline:
         noise_m = 0.003
         if fit["shape"] == "cylinder" and fit["upright"]:
             return foot_long <= under * 2 * r + noise_m and 2 * r <= over * foot_long
-        n = _unit(plane[:3])
-        c = np.asarray(fit["center"], dtype=np.float64)
-        center_height = float(c @ n + plane[3] / np.linalg.norm(plane[:3]))
+        center_height = float(_heights(np.asarray(fit["center"], dtype=np.float64), plane))
         resting = abs(center_height - r) <= max(0.3 * r, 0.006)
         if fit["shape"] == "sphere":
             return resting and foot_long <= under * 2 * r + noise_m and 2 * r <= over * foot_long
