@@ -24,7 +24,7 @@ use pg_core::outlier::statistical_outlier_removal;
 use pg_core::pca::{pca_box, plane_aligned_box};
 use pg_core::plane::{segment_plane, PlaneOptions};
 use pg_core::prism::{prism_crop, PrismOptions};
-use pg_core::voxel::voxel_down_sample;
+use pg_core::voxel::{depth_to_voxels, voxel_down_sample};
 use pg_core::Point3;
 use rand_core::{RngCore, SeedableRng};
 use rand_pcg::Pcg64;
@@ -233,10 +233,11 @@ fn plane_opts() -> PlaneOptions {
     }
 }
 
-/// The whole chain; returns its intermediates.
+/// The whole chain (depth to voxels in one pass, `depth_to_voxels`);
+/// returns its intermediates, and the full cloud for the per-stage benches.
 fn chain(frame: &Frame) -> pg_core::Result<Stages> {
-    let cloud = depth_to_points(DepthImage::U16(&frame.depth_mm), &frame.intr, &depth_opts())?;
-    let down = voxel_down_sample(&cloud.points, VOXEL_M)?.points;
+    let image = DepthImage::U16(&frame.depth_mm);
+    let down = depth_to_voxels(image, &frame.intr, &depth_opts(), VOXEL_M, false)?.points;
     let fit = segment_plane(&down, &plane_opts())?;
     let hull = plane_hull(&down, Some(&fit.inliers), &fit.plane)?;
     let crop = prism_crop(&down, &fit.plane, &hull.polygon, &PRISM)?;
@@ -253,7 +254,7 @@ fn chain(frame: &Frame) -> pg_core::Result<Stages> {
         black_box(plane_aligned_box(c, &fit.plane)?);
     }
     Ok(Stages {
-        points: cloud.points,
+        points: Vec::new(),
         down,
         plane: fit.plane,
         inliers: fit.inliers,
@@ -264,7 +265,9 @@ fn chain(frame: &Frame) -> pg_core::Result<Stages> {
 }
 
 fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
-    let s = chain(frame)?;
+    let mut s = chain(frame)?;
+    s.points =
+        depth_to_points(DepthImage::U16(&frame.depth_mm), &frame.intr, &depth_opts())?.points;
     eprintln!(
         "848x480 frame: {} points, {} after voxel, {} plane inliers, {}-gon hull, {} above the table, {} clusters",
         s.points.len(),
@@ -292,6 +295,17 @@ fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
     });
     g.bench_function("voxel_down_sample", |b| {
         b.iter(|| voxel_down_sample(black_box(&s.points), VOXEL_M))
+    });
+    g.bench_function("depth_to_voxels", |b| {
+        b.iter(|| {
+            depth_to_voxels(
+                DepthImage::U16(black_box(&frame.depth_mm)),
+                &frame.intr,
+                &depth_opts(),
+                VOXEL_M,
+                false,
+            )
+        })
     });
     g.bench_function("segment_plane", |b| {
         b.iter(|| segment_plane(black_box(&s.down), &plane_opts()))

@@ -7,6 +7,12 @@ The chain, per frame (both libraries, same parameters):
     -> prism crop (1-50 cm above the table, inside the hull)
     -> DBSCAN (eps 2 cm, 10 points) -> boxes per cluster
 
+PointGrasp's chain goes from depth to voxels in one call,
+``depth_to_voxels``, which gives exactly ``voxel_down_sample`` of
+``depth_to_points``' cloud (tested) without materialising the cloud; its
+``depth`` and ``voxel`` rows time those two functions alone, outside the
+chain. Open3D's ``depth+voxel`` is the sum of its two stages.
+
 Open3D has no polygonal-prism crop, so its hull + crop is: Qhull
 (``compute_convex_hull(joggle_inputs=True)``) of the inlier cloud; the cloud
 rotated into the plane's frame (``transform``); the hull vertices projected on
@@ -53,7 +59,7 @@ PLANE_THRESHOLD_M = 0.01
 PLANE_ITERATIONS = 1000
 MIN_HEIGHT_M, MAX_HEIGHT_M = 0.01, 0.5
 EPS_M, MIN_POINTS = 0.02, 10
-STAGES = ("depth", "voxel", "plane", "hull", "crop", "dbscan", "boxes")
+STAGES = ("depth", "voxel", "depth+voxel", "plane", "hull", "crop", "dbscan", "boxes")
 
 Timings = dict[str, float]
 
@@ -78,12 +84,10 @@ class Clock:
 def pointgrasp_chain(frame: sf.Frame, seed: int) -> tuple[Timings, int]:
     cam = frame.camera
     clock = Clock()
-    points, _ = g.depth_to_points(
-        frame.depth, cam.fx, cam.fy, cam.cx, cam.cy, max_depth_m=MAX_DEPTH_M
+    down, _ = g.depth_to_voxels(
+        frame.depth, cam.fx, cam.fy, cam.cx, cam.cy, VOXEL_M, max_depth_m=MAX_DEPTH_M
     )
-    clock.lap("depth")
-    down, _ = g.voxel_down_sample(points, VOXEL_M)
-    clock.lap("voxel")
+    clock.lap("depth+voxel")
     plane, inliers, _ = g.segment_plane(
         down, distance_threshold=PLANE_THRESHOLD_M, max_iterations=PLANE_ITERATIONS, seed=seed
     )
@@ -102,6 +106,19 @@ def pointgrasp_chain(frame: sf.Frame, seed: int) -> tuple[Timings, int]:
         g.pca_box(cluster)
     clock.lap("boxes")
     return clock.total(), int(labels.max() + 1)
+
+
+def pointgrasp_unfused(frame: sf.Frame) -> tuple[Timings, int]:
+    """The chain's first two stages as separate calls (the table's depth and voxel rows)."""
+    cam = frame.camera
+    clock = Clock()
+    points, _ = g.depth_to_points(
+        frame.depth, cam.fx, cam.fy, cam.cx, cam.cy, max_depth_m=MAX_DEPTH_M
+    )
+    clock.lap("depth")
+    g.voxel_down_sample(points, VOXEL_M)
+    clock.lap("voxel")
+    return clock.laps, 0
 
 
 def plane_frame(normal: np.ndarray) -> np.ndarray:
@@ -151,7 +168,9 @@ def open3d_chain(frame: sf.Frame, intrinsic, seed: int) -> tuple[Timings, int]:
     for k in range(labels.max() + 1):
         objects.select_by_index(np.flatnonzero(labels == k)).get_oriented_bounding_box()
     clock.lap("boxes")
-    return clock.total(), int(labels.max() + 1)
+    laps = clock.total()
+    laps["depth+voxel"] = laps["depth"] + laps["voxel"]
+    return laps, int(labels.max() + 1)
 
 
 def median_runs(
@@ -188,7 +207,7 @@ def main() -> None:
         f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
     )
     print(f"{frames_per_size} frames x {reps} runs per size and thread count; medians in ms\n")
-    header = f"{'size':>9} {'thr':>3} {'stage':>7} {'PointGrasp':>11} {'Open3D':>9} {'O3D/PG':>7}"
+    header = f"{'size':>9} {'thr':>3} {'stage':>11} {'PointGrasp':>11} {'Open3D':>9} {'O3D/PG':>7}"
     print(header)
     print("-" * len(header))
     summary = []
@@ -205,6 +224,9 @@ def main() -> None:
                 runs, n_pg = median_runs(lambda f=frame, s=i: pointgrasp_chain(f, s), reps)
                 for k, v in runs.items():
                     pg[k].extend(v)
+                runs, _ = median_runs(lambda f=frame: pointgrasp_unfused(f), reps)
+                for k, v in runs.items():
+                    pg[k].extend(v)
                 runs, n_ref = median_runs(
                     lambda f=frame, s=i, k=intrinsic: open3d_chain(f, k, s), reps
                 )
@@ -215,7 +237,7 @@ def main() -> None:
             for stage in (*STAGES, "chain"):
                 a, b = statistics.median(pg[stage]), statistics.median(ref[stage])
                 print(
-                    f"{size:>9} {n:>3} {stage:>7} {a:>11.3f} {b:>9.3f} {b / a:>7.1f}{note if stage == 'chain' else ''}"
+                    f"{size:>9} {n:>3} {stage:>11} {a:>11.3f} {b:>9.3f} {b / a:>7.1f}{note if stage == 'chain' else ''}"
                 )
                 if stage == "chain":
                     summary.append((size, n, a, b))

@@ -89,6 +89,36 @@ BAD = [
         "depth-1d",
     ),
     case(
+        lambda: g.depth_to_voxels(DEPTH.ravel(), 1.0, 1.0, 0.0, 0.0, 0.01),
+        InvalidInputError,
+        r"`depth`.*\(H, W\)",
+        "depth-voxels-1d",
+    ),
+    case(
+        lambda: g.depth_to_voxels(DEPTH, 1.0, 1.0, 0.0, 0.0, 0.0),
+        InvalidInputError,
+        r"`voxel`",
+        "depth-voxels-zero-voxel",
+    ),
+    case(
+        lambda: g.depth_to_voxels(DEPTH, 1.0, 1.0, 0.0, 0.0, float("nan")),
+        InvalidInputError,
+        r"`voxel`",
+        "depth-voxels-nan-voxel",
+    ),
+    case(
+        lambda: g.depth_to_voxels(DEPTH, -1.0, 1.0, 0.0, 0.0, 0.01),
+        InvalidInputError,
+        r"`intrinsics.fx`",
+        "depth-voxels-negative-fx",
+    ),
+    case(
+        lambda: g.depth_to_voxels(DEPTH, 1.0, 1.0, 0.0, 0.0, 1e-12),
+        InvalidInputError,
+        r"`voxel`.*too small",
+        "depth-voxels-voxel-too-small",
+    ),
+    case(
         lambda: g.depth_to_points(DEPTH.astype(np.float64), 1.0, 1.0, 0.0, 0.0),
         InvalidInputError,
         r"`depth`.*uint16.*float32",
@@ -589,6 +619,8 @@ NASTY = textwrap.dedent(
         lambda: g.prism_crop(huge, [0, 0, 1, 0], square, min_height=-1e300, max_height=1e300),
         lambda: g.convex_hull_2d(np.array([[1e308, 0], [-1e308, 0], [0, 1e308], [0, -1e308]])),
         lambda: g.depth_to_points(np.full((3, 3), 3e38, np.float32), 1e-3, 1e-3, 1e30, -1e30),
+        lambda: g.depth_to_voxels(np.full((3, 3), 3e38, np.float32), 1e-3, 1e-3, 1e30, -1e30, 1.0),
+        lambda: g.depth_to_voxels(np.full((3, 3), np.inf, np.float32), 1.0, 1.0, 0.0, 0.0, 1e-300),
         lambda: g.depth_to_points(np.full((2, 3), 65535, np.uint16), 1.0, 1.0, 0.0, 0.0, depth_scale=1e-300),
         lambda: g.plane_hull(huge, [0, 0, 1, 0], np.array([2**40])),
         lambda: g.euclidean_clusters(np.zeros((1000, 3), np.float32), 1.0, min_size=0, max_size=2**63),
@@ -612,5 +644,5 @@ def test_nastiest_inputs_do_not_abort_the_interpreter():
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[-1] == "survived", run.stdout + run.stderr
-    assert len(lines) == 16
+    assert len(lines) == 18
     assert not [line for line in lines if "INTERNAL" in line], run.stdout

@@ -168,6 +168,33 @@ def test_voxel_down_sample_random_cloud_matches_open3d(rng):
     _same_point_set(ours, np.asarray(_cloud(points).voxel_down_sample(0.02).points), 1e-6)
 
 
+@pytest.mark.parametrize("voxel", [0.004, 0.0137])
+@pytest.mark.parametrize(("stride", "border_px"), [(1, 0), (2, 5)])
+def test_depth_to_voxels_matches_open3d(small_frame, voxel, stride, border_px):
+    cam = small_frame.camera
+    depth = small_frame.depth.copy()
+    depth[::7, ::5] = 0  # holes, so no-data pixels sit inside runs
+    kwargs = dict(max_depth_m=1.0, stride=stride, border_px=border_px)
+    points, pixels = g.depth_to_points(depth, cam.fx, cam.fy, cam.cx, cam.cy, **kwargs)
+    ours, voxel_of_pixel = g.depth_to_voxels(
+        depth, cam.fx, cam.fy, cam.cx, cam.cy, voxel, pixel_map=True, **kwargs
+    )
+    # Exactly the down-sampling of depth_to_points' cloud: values and order.
+    down, voxel_of_input = g.voxel_down_sample(points, voxel)
+    np.testing.assert_array_equal(ours, down)
+    assert voxel_of_pixel is not None and voxel_of_pixel.shape == depth.shape
+    expected = np.full(depth.size, -1, np.int32)
+    expected[pixels] = voxel_of_input
+    np.testing.assert_array_equal(voxel_of_pixel.ravel(), expected)
+    # And Open3D's down-sampling of those points. (Open3D's own
+    # create_from_depth_image agrees with depth_to_points to 1e-6 m, not to the
+    # bit, so a point within that of a voxel boundary may change voxels.)
+    _same_point_set(ours, np.asarray(_cloud(points).voxel_down_sample(voxel).points), 1e-6)
+    without_map = g.depth_to_voxels(depth, cam.fx, cam.fy, cam.cx, cam.cy, voxel, **kwargs)
+    np.testing.assert_array_equal(without_map[0], ours)
+    assert without_map[1] is None
+
+
 # --- plane RANSAC -------------------------------------------------------------
 
 

@@ -20,6 +20,7 @@ __all__ = [
     "convex_hull_2d",
     "dbscan",
     "depth_to_points",
+    "depth_to_voxels",
     "euclidean_clusters",
     "farthest_point_sampling",
     "fit_primitives",
@@ -69,6 +70,21 @@ def depth_to_points(
     border_px: int = 0,
     stride: int = 1,
 ) -> tuple[_F32, _U32]: ...
+def depth_to_voxels(
+    depth: npt.NDArray[np.uint16] | _F32,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    voxel: float,
+    *,
+    depth_scale: float = 1000.0,
+    min_depth_m: float = 0.0,
+    max_depth_m: float = ...,
+    border_px: int = 0,
+    stride: int = 1,
+    pixel_map: bool = False,
+) -> tuple[_F32, _I32 | None]: ...
 def voxel_down_sample(points: _F32 | _F64, voxel: float) -> tuple[_F32, _U32]: ...
 def segment_plane(
     points: _F32 | _F64,

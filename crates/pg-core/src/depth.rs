@@ -162,6 +162,126 @@ pub struct PixelCloud {
     pub pixels: Vec<u32>,
 }
 
+/// The kept rows and columns of a depth image and their ray slopes: the
+/// shared front end of [`depth_to_points`] and
+/// [`crate::voxel::depth_to_voxels`], so both make bit-identical points.
+#[derive(Debug)]
+pub(crate) struct RowScan<'a> {
+    depth: DepthImage<'a>,
+    width: usize,
+    /// Kept columns and rows: multiples of the stride inside the border band.
+    pub cols: Vec<usize>,
+    pub rows: Vec<usize>,
+    /// `(u - cx) / fx` per kept column and `(v - cy) / fy` per kept row, so
+    /// each pixel costs two multiplies: `x = x_of_u * z`, `y = y_of_v * z`.
+    pub x_of_u: Vec<f32>,
+    pub y_of_v: Vec<f32>,
+    min_z: f32,
+    max_z: f32,
+    scale: f32,
+    contiguous: bool,
+}
+
+impl<'a> RowScan<'a> {
+    /// Validate the image, intrinsics and options and precompute the slopes.
+    pub fn new(depth: DepthImage<'a>, intr: &Intrinsics, opts: &DepthOptions) -> Result<Self> {
+        intr.validate()?;
+        opts.validate()?;
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        if depth.len() != intr.pixel_count() {
+            return Err(PgError::shape(
+                "depth",
+                format!("{h}x{w} pixels (from intrinsics)"),
+                depth.len(),
+            ));
+        }
+        if w > u32::MAX as usize / h.max(1) {
+            return Err(PgError::invalid(
+                "intrinsics",
+                "image too large for u32 pixel indices",
+            ));
+        }
+        let stride = opts.stride as usize;
+        let border = opts.border_px as usize;
+        let cols: Vec<usize> = (0..w)
+            .step_by(stride)
+            .filter(|&u| u >= border && u + border < w)
+            .collect();
+        let rows: Vec<usize> = (0..h)
+            .step_by(stride)
+            .filter(|&v| v >= border && v + border < h)
+            .collect();
+        let x_of_u: Vec<f32> = cols
+            .iter()
+            .map(|&u| ((u as f64 - intr.cx) / intr.fx) as f32)
+            .collect();
+        let y_of_v: Vec<f32> = rows
+            .iter()
+            .map(|&v| ((v as f64 - intr.cy) / intr.fy) as f32)
+            .collect();
+        if x_of_u.iter().chain(&y_of_v).any(|s| !s.is_finite()) {
+            return Err(PgError::invalid(
+                "intrinsics",
+                "ray slopes (u - cx) / fx overflow f32: focal length too small",
+            ));
+        }
+        let contiguous = stride == 1 && cols.first() == Some(&0) && cols.len() == w;
+        Ok(Self {
+            depth,
+            width: w,
+            cols,
+            rows,
+            x_of_u,
+            y_of_v,
+            // `min_depth_m <= z < max_depth_m` is decided in f64 on the f32
+            // depth, as Open3D compares against its double `depth_trunc`; the
+            // same test on exact f32 limits is identical and vectorises.
+            min_z: crate::linalg::f32_at_least(opts.min_depth_m),
+            max_z: crate::linalg::f32_at_least(opts.max_depth_m),
+            scale: opts.depth_scale as f32,
+            contiguous,
+        })
+    }
+
+    /// Whether depth `z` makes a point (false for zero, NaN, out of range).
+    #[inline(always)]
+    pub fn keep(&self, z: f32) -> bool {
+        (z > 0.0) & (z >= self.min_z) & (z < self.max_z)
+    }
+
+    /// Flat pixel index of the first pixel of image row `v`.
+    #[inline(always)]
+    pub fn row_start(&self, v: usize) -> usize {
+        v * self.width
+    }
+
+    /// The depths (metres) of the kept columns of image row `v`, in a loop
+    /// that vectorises (Open3D's f32 division by the scale).
+    #[inline(always)]
+    pub fn fill_z(&self, v: usize, z_row: &mut [f32]) {
+        let (row, w) = (v * self.width, self.width);
+        let scale = self.scale;
+        match self.depth {
+            DepthImage::U16(d) if self.contiguous => {
+                for (z, &raw) in z_row.iter_mut().zip(&d[row..row + w]) {
+                    *z = f32::from(raw) / scale;
+                }
+            }
+            DepthImage::U16(d) => {
+                for (z, &u) in z_row.iter_mut().zip(&self.cols) {
+                    *z = f32::from(d[row + u]) / scale;
+                }
+            }
+            DepthImage::F32(d) if self.contiguous => z_row.copy_from_slice(&d[row..row + w]),
+            DepthImage::F32(d) => {
+                for (z, &u) in z_row.iter_mut().zip(&self.cols) {
+                    *z = d[row + u];
+                }
+            }
+        }
+    }
+}
+
 /// Back-project a depth image into camera-frame points.
 ///
 /// # Errors
@@ -172,97 +292,28 @@ pub fn depth_to_points(
     intr: &Intrinsics,
     opts: &DepthOptions,
 ) -> Result<PixelCloud> {
-    intr.validate()?;
-    opts.validate()?;
-    let (w, h) = (intr.width as usize, intr.height as usize);
-    if depth.len() != intr.pixel_count() {
-        return Err(PgError::shape(
-            "depth",
-            format!("{h}x{w} pixels (from intrinsics)"),
-            depth.len(),
-        ));
-    }
-    if w > u32::MAX as usize / h.max(1) {
-        return Err(PgError::invalid(
-            "intrinsics",
-            "image too large for u32 pixel indices",
-        ));
-    }
-    let stride = opts.stride as usize;
-    let border = opts.border_px as usize;
-    // Columns and rows kept: multiples of the stride inside the border band.
-    let cols: Vec<usize> = (0..w)
-        .step_by(stride)
-        .filter(|&u| u >= border && u + border < w)
-        .collect();
-    let rows: Vec<usize> = (0..h)
-        .step_by(stride)
-        .filter(|&v| v >= border && v + border < h)
-        .collect();
-    // Per-column ray slopes, so each pixel costs two multiplies.
-    let x_of_u: Vec<f32> = cols
-        .iter()
-        .map(|&u| ((u as f64 - intr.cx) / intr.fx) as f32)
-        .collect();
-    let y_of: Vec<f32> = rows
-        .iter()
-        .map(|&v| ((v as f64 - intr.cy) / intr.fy) as f32)
-        .collect();
-    if x_of_u.iter().chain(&y_of).any(|s| !s.is_finite()) {
-        return Err(PgError::invalid(
-            "intrinsics",
-            "ray slopes (u - cx) / fx overflow f32: focal length too small",
-        ));
-    }
-    // `min_depth_m <= z < max_depth_m` is decided in f64 on the f32 depth,
-    // as Open3D compares against its double `depth_trunc`; the same test on
-    // exact f32 limits is identical and vectorises.
-    let (min_z, max_z) = (
-        crate::linalg::f32_at_least(opts.min_depth_m),
-        crate::linalg::f32_at_least(opts.max_depth_m),
-    );
-    let keep = |z: f32| (z > 0.0) & (z >= min_z) & (z < max_z); // false for NaN
-
-    let capacity = rows.len() * cols.len();
+    let scan = RowScan::new(depth, intr, opts)?;
+    let ncols = scan.cols.len();
+    let capacity = scan.rows.len() * ncols;
     let mut points: Vec<Point3> = Vec::with_capacity(capacity);
     let mut pixels: Vec<u32> = Vec::with_capacity(capacity);
     let (out_points, out_pixels) = (points.spare_capacity_mut(), pixels.spare_capacity_mut());
     let mut n = 0usize;
-    let scale = opts.depth_scale as f32;
-    let mut z_row = vec![0f32; cols.len()];
-    let mut keep_row = vec![0u8; cols.len()];
-    let contiguous = stride == 1 && cols.first() == Some(&0) && cols.len() == w;
-    for (&v, &y_of_v) in rows.iter().zip(&y_of) {
-        let row = v * w;
-        // Depths of the row first, in a loop that vectorises (Open3D's f32
-        // division by the scale), then the branch-free compaction.
-        match depth {
-            DepthImage::U16(d) if contiguous => {
-                for (z, &raw) in z_row.iter_mut().zip(&d[row..row + w]) {
-                    *z = f32::from(raw) / scale;
-                }
-            }
-            DepthImage::U16(d) => {
-                for (z, &u) in z_row.iter_mut().zip(&cols) {
-                    *z = f32::from(d[row + u]) / scale;
-                }
-            }
-            DepthImage::F32(d) if contiguous => z_row.copy_from_slice(&d[row..row + w]),
-            DepthImage::F32(d) => {
-                for (z, &u) in z_row.iter_mut().zip(&cols) {
-                    *z = d[row + u];
-                }
-            }
-        }
+    let mut z_row = vec![0f32; ncols];
+    let mut keep_row = vec![0u8; ncols];
+    for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
+        let row = scan.row_start(v);
+        // Depths of the row first, then the branch-free compaction.
+        scan.fill_z(v, &mut z_row);
         for (k, &z) in keep_row.iter_mut().zip(&z_row) {
-            *k = u8::from(keep(z));
+            *k = u8::from(scan.keep(z));
         }
         // Every pixel's point is written at `n`, which only advances when the
         // pixel is kept: n <= pixels visited so far < capacity.
-        for i in 0..cols.len() {
+        for i in 0..ncols {
             let z = z_row[i];
-            out_points[n].write([x_of_u[i] * z, y_of_v * z, z]);
-            out_pixels[n].write((row + cols[i]) as u32);
+            out_points[n].write([scan.x_of_u[i] * z, y_of_v * z, z]);
+            out_pixels[n].write((row + scan.cols[i]) as u32);
             n += usize::from(keep_row[i]);
         }
     }

@@ -16,7 +16,8 @@
 //!
 //! Stages, in pipeline order:
 //! - [`depth`]: depth image + pinhole intrinsics -> points and their pixels.
-//! - [`voxel`]: voxel-grid down-sampling (centroid per voxel).
+//! - [`voxel`]: voxel-grid down-sampling (centroid per voxel), of a cloud or
+//!   straight from a depth image.
 //! - [`plane`]: seeded RANSAC support-plane segmentation with a prior normal.
 //! - [`hull`]: 2-D convex hull of plane inliers in the plane's own basis.
 //! - [`prism`]: polygonal-prism crop (PCL `ExtractPolygonalPrismData`).

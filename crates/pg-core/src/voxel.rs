@@ -1,5 +1,8 @@
 //! Voxel-grid down-sampling: one output point per occupied voxel, the
-//! centroid of the input points in it.
+//! centroid of the input points in it — from a point cloud
+//! ([`voxel_down_sample`]) or straight from a depth image
+//! ([`depth_to_voxels`], the same voxels as down-sampling
+//! [`crate::depth::depth_to_points`]'s cloud, without materialising it).
 //!
 //! Semantics follow Open3D's `PointCloud::voxel_down_sample`: the grid origin
 //! is `min_bound - voxel/2` and a point falls in voxel
@@ -8,22 +11,24 @@
 //! order in which voxels are first touched (Open3D's is a hash order, so
 //! compare sorted).
 //!
-//! Complexity: O(N) expected, one pass after the bounding box. For each
-//! axis the exact f32 value of every voxel boundary is found once (a few
-//! hundred divisions). A point in the same voxel as its predecessor —
-//! consecutive pixels of a depth image mostly are — then costs six f32
-//! comparisons and is summed into the current run (f64); a point that is
-//! not moves the cell by one on the axes it crossed (one more comparison),
-//! or gets it from a multiply corrected against the boundaries — always
-//! exactly Open3D's `floor`, never a division per point. The new run's slot
-//! comes from a two-level map: super-cells of 4 x 4 x 4 voxels in an
-//! open-addressing table, each with a dense block of 64 slots, so that
-//! consecutive runs (neighbouring voxels) hit the block already in L1.
-//! Axes longer than 65536 voxels have no boundary table; then every key is
-//! computed, vectorised, with a division only where the multiply could floor
-//! differently.
+//! Complexity: O(N) expected, two passes (bounds, then voxels). Points go
+//! through in chunks (a depth image: a row at a time) as coordinate columns:
+//! - keys in loops LLVM vectorises (AVX2 when the CPU has it, chosen at run
+//!   time): the quotient is a multiply by `1 / voxel`, which can differ from
+//!   Open3D's division by an ulp, so a quotient within 1e-9 of an integer is
+//!   redone with the division — the cell is always exactly Open3D's `floor`;
+//! - then one scalar pass sums runs of consecutive same-voxel points in
+//!   registers (consecutive pixels of a depth image mostly share a voxel)
+//!   and, per run, finds the voxel's slot in a two-level map: super-cells of
+//!   4 x 4 x 4 voxels in an open-addressing table, each with a dense block of
+//!   64 slots, so that consecutive runs (neighbouring voxels) hit the block
+//!   already in L1.
+//!
+//! Pixels without depth join the current run with zero weight, so they cost
+//! no branch.
 
-use crate::linalg::{floor_i64, fold_mul, next_down, next_up, MAX_CELL};
+use crate::depth::{DepthImage, DepthOptions, Intrinsics, RowScan};
+use crate::linalg::{floor_i64, fold_mul, MAX_CELL};
 use crate::{PgError, Point3, Result};
 
 /// Down-sampled points and, for each input point, the index of its output point.
@@ -33,12 +38,10 @@ pub struct VoxelDown {
     pub voxel_of_input: Vec<u32>,
 }
 
-/// Keys are below 2^63, so this marks "no run yet".
-const NO_KEY: u64 = u64::MAX;
-/// 1.5 * 2^52: adding and subtracting it rounds an f64 below 2^51 to an integer.
-const MAGIC_F64: f64 = 6_755_399_441_055_744.0;
-/// Points per block of the vectorised key computation.
-const BLOCK: usize = 64;
+/// Points per chunk of the kernel (a depth image goes a row at a time).
+const CHUNK: usize = 512;
+/// A quotient this close to an integer is redone with Open3D's division.
+const CLOSE: f64 = 1e-9;
 
 /// Voxel coordinates and keys of points, as Open3D computes them.
 struct Grid {
@@ -76,115 +79,46 @@ impl Grid {
         ((c[0] as u64) << self.shift[0]) | ((c[1] as u64) << self.shift[1]) | (c[2] as u64)
     }
 
-    /// Keys of a block of [`BLOCK`] points, in a loop LLVM vectorises (two
-    /// f64 lanes; the x/y/z interleave undone with shuffles). The quotient is
-    /// a multiply by `1 / voxel`, which can differ from Open3D's division by
-    /// one ulp; only a quotient within 1e-9 of an integer could floor
-    /// differently, and is recomputed with the division. In f64 that
-    /// essentially never happens even for quantised depth (1 mm steps against
-    /// a 4 mm voxel land 1e-5 voxel away from a boundary once rounded to f32),
-    /// whereas an f32 quotient could not tell those apart from the boundary.
-    #[inline]
-    fn block_keys(&self, block: &[Point3; BLOCK], keys: &mut [u64; BLOCK]) {
-        let mut cell = [[0u64; 3]; BLOCK];
-        // Per point, non-zero when a quotient is too close to call.
-        let mut close = [0u64; BLOCK];
-        let (o, inv) = (self.origin, self.inv_voxel);
-        for j in 0..BLOCK {
-            let mut flags = 0u64;
-            for axis in 0..3 {
-                let q = (f64::from(block[j][axis]) - o[axis]) * inv;
-                let nearest = (q + MAGIC_F64) - MAGIC_F64;
-                // Arithmetic selects and integer flags keep the loop branch-free.
-                let floor = nearest - f64::from(u8::from(nearest > q));
-                let frac = q - floor;
-                flags |= u64::from(frac < 1e-9) | u64::from(frac > 1.0 - 1e-9);
-                // The integer sits in the low mantissa bits of floor + MAGIC.
-                cell[j][axis] = (floor + MAGIC_F64)
-                    .to_bits()
-                    .wrapping_sub(MAGIC_F64.to_bits());
-            }
-            close[j] = flags;
-        }
-        if close.iter().any(|&c| c != 0) {
-            for j in 0..BLOCK {
-                if close[j] != 0 {
-                    cell[j] = std::array::from_fn(|axis| self.exact(block[j][axis], axis) as u64);
-                }
-            }
-        }
-        let [sx, sy] = self.shift;
-        for j in 0..BLOCK {
-            let c = cell[j];
-            keys[j] = (c[0] << sx) | (c[1] << sy) | c[2];
-        }
-    }
-}
-
-/// Axes up to this many voxels get a boundary table ([`Boundaries`]).
-const MAX_TABLE_CELLS: usize = 1 << 16;
-
-/// Exact voxel boundaries of one axis as f32 thresholds: `t[c]` is the
-/// smallest f32 whose Open3D cell `floor((x - o) / voxel)` is at least `c`
-/// (`t[0] = -inf`, `t[n + 1] = +inf`). The cell is monotone in `x`, so `x`
-/// is in cell `c` exactly when `t[c] <= x < t[c + 1]`: membership of the
-/// current voxel is six f32 comparisons, and a new point's cell is a
-/// multiply plus at most a one-step correction — no division per point.
-/// Each threshold is found once, from `o + c * voxel` nudged by ulps.
-struct Boundaries {
-    t: Vec<f32>,
-    origin: f64,
-    inv_voxel: f64,
-}
-
-impl Boundaries {
-    fn new(grid: &Grid, axis: usize, n_cells: usize) -> Self {
-        let mut t = Vec::with_capacity(n_cells + 2);
-        t.push(f32::NEG_INFINITY);
-        for c in 1..=n_cells as i64 {
-            let mut x = (grid.origin[axis] + c as f64 * grid.voxel) as f32;
-            while grid.exact(x, axis) >= c {
-                x = next_down(x);
-            }
-            while grid.exact(x, axis) < c {
-                x = next_up(x);
-            }
-            t.push(x);
-        }
-        t.push(f32::INFINITY);
-        Self {
-            t,
-            origin: grid.origin[axis],
-            inv_voxel: grid.inv_voxel,
-        }
-    }
-
-    /// The cell of `x`, known to be outside cell `c`: usually a neighbour
-    /// (consecutive points), found with one more comparison.
+    /// Keys of a chunk of points given as coordinate columns, into
+    /// `keys[..len]`, in loops that vectorise (one per axis, f64 lanes).
+    /// Only valid points must be finite and inside the grid; the others get
+    /// garbage keys, which the caller ignores.
     #[inline(always)]
-    fn step(&self, c: usize, x: f32) -> usize {
-        if x < self.t[c] {
-            if c > 0 && x >= self.t[c - 1] {
-                return c - 1;
+    fn chunk_keys(&self, cols: [&[f32]; 3], keys: &mut [u64; CHUNK], close: &mut [u32; CHUNK]) {
+        let len = cols[0].len().min(CHUNK);
+        let shifts = [self.shift[0], self.shift[1], 0];
+        keys[..len].fill(0);
+        close[..len].fill(0);
+        for axis in 0..3 {
+            let (o, inv, shift) = (self.origin[axis], self.inv_voxel, shifts[axis]);
+            let col = &cols[axis][..len];
+            for ((key, near), &c) in keys[..len].iter_mut().zip(&mut close[..len]).zip(col) {
+                // q >= 0.5 for a point of the cloud (the origin is half a voxel
+                // below its minimum), so truncation is the floor.
+                let q = (f64::from(c) - o) * inv;
+                // Clamped by selects (a NaN fails both), so the conversion
+                // below is in range: a valid point's q already is.
+                let q = if q > 0.0 { q } else { 0.0 };
+                let q = if q < MAX_CELL as f64 {
+                    q
+                } else {
+                    MAX_CELL as f64
+                };
+                // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64
+                // ones; `as` would saturate lane by lane in scalar code.
+                // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
+                let cell: i32 = unsafe { q.to_int_unchecked() };
+                let frac = q - f64::from(cell);
+                *near |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
+                *key |= u64::from(cell as u32) << shift;
             }
-        } else if x < self.t[c + 2] {
-            return c + 1; // x >= t[c + 1] (it is not in c), so c + 2 exists
         }
-        self.cell(x)
     }
 
-    /// The cell of `x` (finite, inside the cloud's bounds).
+    /// The exact key of point `p`, with Open3D's division.
     #[inline(never)]
-    fn cell(&self, x: f32) -> usize {
-        let estimate = floor_i64((f64::from(x) - self.origin) * self.inv_voxel);
-        let mut c = (estimate.max(0) as usize).min(self.t.len() - 2);
-        while x < self.t[c] {
-            c -= 1;
-        }
-        while x >= self.t[c + 1] {
-            c += 1;
-        }
-        c
+    fn exact_key(&self, p: [f32; 3]) -> u64 {
+        self.key(std::array::from_fn(|k| self.exact(p[k], k)))
     }
 }
 
@@ -252,132 +186,248 @@ impl BlockTable {
     }
 }
 
-/// Voxel key -> output slot, in two levels: a hash table of super-cells of
-/// 4 x 4 x 4 voxels, each owning a dense block of 64 slots. Consecutive runs
-/// are neighbouring voxels, nearly always in the super-cell of the previous
-/// run, whose block is hot in L1: one indexed load instead of a probe into a
-/// table of every voxel (which misses cache).
-struct SlotMap {
+/// Entries of the direct-mapped cache of recently used super-cells.
+const SUPER_CACHE: usize = 256;
+
+/// The state of one down-sampling pass: voxel key -> slot, per-slot sums,
+/// and the voxel of the previous point.
+///
+/// Slots are numbered from 1. Slot 0 of `sums` is all zeros, read but never
+/// written; block 0 of `blocks` is a scratch target, written but never read.
+///
+/// Voxel key -> slot is two levels: a hash table of super-cells of
+/// 4 x 4 x 4 voxels ([`BlockTable`]), each owning a dense block of 64 slots.
+/// Consecutive points are neighbouring voxels, nearly always in a super-cell
+/// seen a moment ago: a direct-mapped cache of 256 super-cells (kept in L1)
+/// answers those, and the table is only probed on a cache miss.
+///
+/// The per-point loop has no data-dependent branch but that miss (a few
+/// percent of points): the slot of a new voxel, the block entry written for
+/// it, and the start of a new run are all selects. A point is added to a
+/// running sum `run`, which is stored to its slot after every point; a point
+/// that starts a run reloads `run` from its slot first. The reload address
+/// is that of the scratch slot when the run continues, so the running sum
+/// never waits on the store of the point before it (store-to-load
+/// forwarding would otherwise add its latency to every point).
+struct Voxels {
+    grid: Grid,
     supers: BlockTable,
-    /// Per block, slot + 1 of each of its 64 voxels (0: not seen yet).
+    /// Per block, the slot of each of its 64 voxels (0: not seen yet).
     blocks: Vec<[u32; 64]>,
-    /// Bit positions of the x and y fields in a key (z is at 0).
-    shift: [u32; 2],
-    /// The two low bits of every field: cleared, a key names its super-cell.
+    /// (super-cell key + 1, block); 0 is an empty entry.
+    cache: Box<[(u64, u32); SUPER_CACHE]>,
+    /// The two low bits of every key field: cleared, a key names its super-cell.
     low_bits: u64,
-    last_super: u64,
-    last_block: u32,
+    /// Per slot: sum of x, y, z and the count, in f64 like Open3D. Before a
+    /// chunk it is grown to hold a new voxel per point, so a new slot needs
+    /// no push.
+    sums: Vec<[f64; 4]>,
+    next_slot: u32,
+    prev_key: u64,
+    prev_slot: u32,
+    /// Sum of every point so far (x, y, z, count), and its value where the
+    /// current run started.
+    prefix: [f64; 4],
+    run_start: [f64; 4],
+    /// Per finished run of a chunk: its slot and `prefix` at its end.
+    ends: Vec<(u32, [f64; 4])>,
+    keys: Box<[u64; CHUNK]>,
+    close: Box<[u32; CHUNK]>,
 }
 
-impl SlotMap {
+impl Voxels {
+    /// A pass over at most `max_points` points, the first of which is `first`.
+    fn new(grid: Grid, max_points: usize, first: Point3) -> Self {
+        let shift = grid.shift;
+        let first_key = grid.exact_key(first);
+        Self {
+            supers: BlockTable::with_capacity(max_points / 64 + 16),
+            blocks: {
+                let mut blocks = Vec::with_capacity(max_points / 64 + 16);
+                blocks.push([0; 64]);
+                blocks
+            },
+            cache: Box::new([(0, 0); SUPER_CACHE]),
+            low_bits: (3 << shift[0]) | (3 << shift[1]) | 3,
+            grid,
+            sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
+            next_slot: 1,
+            // Points skipped before the first valid one join its voxel with
+            // zero weight, which it touches first anyway.
+            prev_key: first_key,
+            prev_slot: 0,
+            prefix: [0.0; 4],
+            run_start: [0.0; 4],
+            ends: vec![(0, [0.0; 4]); CHUNK],
+            keys: Box::new([0; CHUNK]),
+            close: Box::new([0; CHUNK]),
+        }
+    }
+
+    /// The block of super-cell `super_key` on a cache miss.
     #[inline(never)]
-    fn switch_super(&mut self, super_key: u64) {
+    fn block_miss(&mut self, super_key: u64, line: usize) -> usize {
         let fresh = self.blocks.len() as u32;
-        self.last_block = self.supers.get_or_insert(super_key, fresh);
-        if self.last_block == fresh {
+        let block = self.supers.get_or_insert(super_key, fresh);
+        if block == fresh {
             self.blocks.push([0; 64]);
         }
-        self.last_super = super_key;
+        self.cache[line] = (super_key + 1, block);
+        block as usize
     }
 
-    fn new(n: usize, shift: [u32; 2]) -> Self {
-        Self {
-            supers: BlockTable::with_capacity(n / 64 + 16),
-            blocks: Vec::with_capacity(n / 64 + 16),
-            shift,
-            low_bits: (3 << shift[0]) | (3 << shift[1]) | 3,
-            last_super: NO_KEY,
-            last_block: 0,
-        }
-    }
-
-    /// The slot of voxel `key`, inserting `next` (and returning it) if absent.
+    /// Add a chunk of at most [`CHUNK`] points, given as coordinate columns;
+    /// `valid[j] == 0` marks a point to skip (its coordinates must be 0, so
+    /// that it can join the previous point's voxel with zero weight).
+    /// `slot_of_point` receives each point's slot (the previous point's for
+    /// a skipped one).
     #[inline(always)]
-    fn get_or_insert(&mut self, key: u64, next: u32) -> u32 {
-        let super_key = key & !self.low_bits;
-        if super_key != self.last_super {
-            self.switch_super(super_key);
-        }
-        let [sx, sy] = self.shift;
-        // x varies fastest along an image row, so x neighbours share a cache
-        // line: one z-slice of the block (4 x 4 voxels) is 64 bytes.
-        let local = ((key & 3) << 4 | ((key >> sy) & 3) << 2 | ((key >> sx) & 3)) as usize;
-        // `last_block` always indexes `blocks` once a super-cell was entered.
-        let entry = &mut self.blocks[self.last_block as usize][local];
-        if *entry == 0 {
-            *entry = next + 1;
-            next
-        } else {
-            *entry - 1
-        }
-    }
-}
-
-/// Per-voxel sums, the slot lookup, and the current run.
-struct Accumulator {
-    slot_of_key: SlotMap,
-    /// Per voxel: sum of x, y, z and the count, in f64 like Open3D.
-    sums: Vec<[f64; 4]>,
-    voxel_of_input: Vec<u32>,
-    run_key: u64,
-    run_slot: u32,
-    /// Sum of the current run's points and their count.
-    run: [f64; 4],
-}
-
-impl Accumulator {
-    fn new(n: usize, shift: [u32; 2]) -> Self {
-        Self {
-            slot_of_key: SlotMap::new(n, shift),
-            // A depth frame has about 7 points per 4 mm voxel; this grows if needed.
-            sums: Vec::with_capacity(n / 6 + 16),
-            voxel_of_input: Vec::with_capacity(n),
-            run_key: NO_KEY,
-            run_slot: 0,
-            run: [0.0; 4],
-        }
-    }
-
-    #[inline(always)]
-    fn add(&mut self, key: u64, p: &Point3) {
-        if key != self.run_key {
-            self.start_run(key);
-        }
-        self.push(p);
-    }
-
-    /// Add `p` to the current run.
-    #[inline(always)]
-    fn push(&mut self, p: &Point3) {
-        self.run[0] += f64::from(p[0]);
-        self.run[1] += f64::from(p[1]);
-        self.run[2] += f64::from(p[2]);
-        self.run[3] += 1.0;
-        self.voxel_of_input.push(self.run_slot);
-    }
-
-    /// Flush the finished run and find (or create) the slot of `key`.
-    #[inline(always)]
-    fn start_run(&mut self, key: u64) {
-        self.flush();
-        let next = self.sums.len() as u32;
-        let slot = self.slot_of_key.get_or_insert(key, next);
-        if slot == next {
-            self.sums.push([0.0; 4]);
-        }
-        (self.run_key, self.run_slot) = (key, slot);
-    }
-
-    /// Add the finished run to its voxel.
-    #[inline(always)]
-    fn flush(&mut self) {
-        if let Some(acc) = self.sums.get_mut(self.run_slot as usize) {
-            for (a, r) in acc.iter_mut().zip(&self.run) {
-                *a += r;
+    fn add_chunk<const ALL_VALID: bool>(
+        &mut self,
+        cols: [&[f32]; 3],
+        valid: &[u8],
+        slot_of_point: &mut [u32],
+    ) {
+        let len = cols[0].len();
+        self.grid.chunk_keys(cols, &mut self.keys, &mut self.close);
+        let [xs, ys, zs] = cols;
+        // Rare: a quotient too close to an integer to trust the multiply.
+        for j in 0..len {
+            if self.close[j] != 0 && (ALL_VALID || valid[j] != 0) {
+                self.keys[j] = self.grid.exact_key([xs[j], ys[j], zs[j]]);
             }
         }
-        self.run = [0.0; 4];
+        // Room for every point of the chunk being a new voxel; zeroed as
+        // needed (amortised), not for the whole cloud up front.
+        let needed = self.next_slot as usize + len;
+        if self.sums.len() < needed {
+            self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
+        }
+        let [sx, sy] = self.grid.shift;
+        let low_bits = self.low_bits;
+        let (mut prev_key, mut prev_slot) = (self.prev_key, self.prev_slot);
+        let (mut prefix, mut run_start) = (self.prefix, self.run_start);
+        // Taken out of `self` for the loop (`block_miss` borrows `self`).
+        let mut ends = std::mem::take(&mut self.ends);
+        let mut n_ends = 0;
+        let mut next = self.next_slot;
+        for j in 0..len {
+            let is_valid = ALL_VALID || valid[j] != 0;
+            let key = if is_valid { self.keys[j] } else { prev_key };
+            let super_key = key & !low_bits;
+            let line = (super_key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 56) as usize % SUPER_CACHE;
+            let (cached, block) = self.cache[line];
+            let block = if cached == super_key + 1 {
+                block as usize
+            } else {
+                self.block_miss(super_key, line)
+            };
+            // x varies fastest along an image row, so x neighbours share a
+            // cache line: one z-slice of the block (4 x 4 voxels) is 64 bytes.
+            let local = ((key & 3) << 4 | ((key >> sy) & 3) << 2 | ((key >> sx) & 3)) as usize;
+            let entry = self.blocks[block][local];
+            let is_new = entry == 0;
+            let slot = if is_new { next } else { entry };
+            // The new voxel's entry; otherwise a write to the scratch block.
+            let (target_block, target) = if is_new { (block, local) } else { (0, 0) };
+            self.blocks[target_block][target] = slot;
+            next += u32::from(is_new);
+            // Where a run ends, record (its slot, the prefix sum so far); the
+            // write is unconditional and only kept when a run starts here.
+            ends[n_ends] = (prev_slot, prefix);
+            n_ends += usize::from(slot != prev_slot);
+            let point = [
+                f64::from(xs[j]),
+                f64::from(ys[j]),
+                f64::from(zs[j]),
+                if is_valid { 1.0 } else { 0.0 },
+            ];
+            for k in 0..4 {
+                prefix[k] += point[k];
+            }
+            slot_of_point[j] = slot - 1;
+            (prev_key, prev_slot) = (key, slot);
+        }
+        // Each finished run adds the difference of prefix sums at its ends.
+        for &(slot, at_end) in &ends[..n_ends] {
+            let total = &mut self.sums[slot as usize];
+            for k in 0..4 {
+                total[k] += at_end[k] - run_start[k];
+            }
+            run_start = at_end;
+        }
+        self.ends = ends;
+        (self.prev_key, self.prev_slot) = (prev_key, prev_slot);
+        (self.prefix, self.run_start) = (prefix, run_start);
+        self.next_slot = next;
     }
+
+    /// The centroids, in slot order.
+    fn finish(mut self) -> Vec<Point3> {
+        // The last run is still open.
+        if let Some(total) = self.sums.get_mut(self.prev_slot as usize) {
+            for ((t, p), s) in total.iter_mut().zip(&self.prefix).zip(&self.run_start) {
+                *t += p - s;
+            }
+        }
+        self.sums[1..self.next_slot as usize]
+            .iter()
+            .map(|s| {
+                [
+                    (s[0] / s[3]) as f32,
+                    (s[1] / s[3]) as f32,
+                    (s[2] / s[3]) as f32,
+                ]
+            })
+            .collect()
+    }
+}
+
+/// The grid for a cloud with bounds `lo..=hi`, or an error if the voxel is
+/// too small for its extent.
+fn grid_for(lo: [f32; 3], hi: [f32; 3], voxel: f64) -> Result<Grid> {
+    let origin = lo.map(|l| f64::from(l) - voxel * 0.5);
+    for k in 0..3 {
+        if ((f64::from(hi[k]) - origin[k]) / voxel) >= MAX_CELL as f64 {
+            return Err(PgError::invalid(
+                "voxel",
+                format!(
+                    "too small for the cloud's extent ({:.3} m on axis {k})",
+                    f64::from(hi[k]) - f64::from(lo[k])
+                ),
+            ));
+        }
+    }
+    Ok(Grid::new(origin, hi, voxel))
+}
+
+/// Defines `fn $name`, whose body is compiled twice: with AVX2 and FMA,
+/// called when the CPU has them (chosen at run time), and for the baseline
+/// target. The wheel stays portable while the body's loops (inlined into it)
+/// vectorise 4 f64 lanes wide. Rust never contracts floats into FMAs without
+/// fast-math, so both builds give bit-identical results.
+macro_rules! simd_dispatch {
+    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
+        $(#[$meta])*
+        fn $name($($arg: $ty),*) -> $ret {
+            #[inline(always)]
+            fn body($($arg: $ty),*) -> $ret $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) -> $ret {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports the features `avx2` is compiled with.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
 }
 
 /// Down-sample `points` to voxel centroids.
@@ -391,109 +441,170 @@ pub fn voxel_down_sample(points: &[Point3], voxel: f64) -> Result<VoxelDown> {
         crate::check_finite(points, "points")?;
         return Ok(VoxelDown::default()); // empty
     };
-    let origin = lo.map(|l| f64::from(l) - voxel * 0.5);
-    for k in 0..3 {
-        if ((f64::from(hi[k]) - origin[k]) / voxel) >= MAX_CELL as f64 {
-            return Err(PgError::invalid(
-                "voxel",
-                format!(
-                    "too small for the cloud's extent ({:.3} m on axis {k})",
-                    f64::from(hi[k]) - f64::from(lo[k])
-                ),
-            ));
-        }
-    }
-    let grid = Grid::new(origin, hi, voxel);
-    let mut acc = Accumulator::new(points.len(), grid.shift);
-    let n_cells: [usize; 3] = std::array::from_fn(|k| grid.exact(hi[k], k) as usize);
-    if n_cells.iter().all(|&n| n < MAX_TABLE_CELLS) {
-        let axes: [Boundaries; 3] = std::array::from_fn(|k| Boundaries::new(&grid, k, n_cells[k]));
-        let Some(first) = points.first() else {
-            return Ok(VoxelDown::default());
-        };
-        // The run, its slot and the current voxel's bounds are locals here;
-        // `acc` only provides the outputs and the slot map.
-        let Accumulator {
-            slot_of_key: map,
-            sums,
-            voxel_of_input,
-            ..
-        } = &mut acc;
-        let mut c: [usize; 3] = std::array::from_fn(|k| axes[k].cell(first[k]));
-        let mut lo: [f32; 3] = std::array::from_fn(|k| axes[k].t[c[k]]);
-        let mut hi: [f32; 3] = std::array::from_fn(|k| axes[k].t[c[k] + 1]);
-        let mut slot = map.get_or_insert(grid.key(c.map(|c| c as i64)), 0);
-        sums.push([0.0; 4]);
-        let mut run = [0f64; 4];
-        for p in points {
-            let inside = (p[0] >= lo[0])
-                & (p[0] < hi[0])
-                & (p[1] >= lo[1])
-                & (p[1] < hi[1])
-                & (p[2] >= lo[2])
-                & (p[2] < hi[2]);
-            if !inside {
+    Ok(points_voxels(points, grid_for(lo, hi, voxel)?))
+}
+
+simd_dispatch! {
+    fn points_voxels(points: &[Point3], grid: Grid) -> VoxelDown {
+        let mut voxels = Voxels::new(grid, points.len(), points[0]);
+        let mut voxel_of_input = vec![0u32; points.len()];
+        let mut cols = [[0f32; CHUNK]; 3];
+        for (chunk, slots) in points.chunks(CHUNK).zip(voxel_of_input.chunks_mut(CHUNK)) {
+            for (j, p) in chunk.iter().enumerate() {
                 for k in 0..3 {
-                    if (p[k] < lo[k]) | (p[k] >= hi[k]) {
-                        c[k] = axes[k].step(c[k], p[k]);
-                        lo[k] = axes[k].t[c[k]];
-                        hi[k] = axes[k].t[c[k] + 1];
-                    }
-                }
-                let acc = &mut sums[slot as usize];
-                for (a, r) in acc.iter_mut().zip(&run) {
-                    *a += r;
-                }
-                run = [0.0; 4];
-                let next = sums.len() as u32;
-                slot = map.get_or_insert(grid.key(c.map(|c| c as i64)), next);
-                if slot == next {
-                    sums.push([0.0; 4]);
+                    cols[k][j] = p[k];
                 }
             }
-            run[0] += f64::from(p[0]);
-            run[1] += f64::from(p[1]);
-            run[2] += f64::from(p[2]);
-            run[3] += 1.0;
-            voxel_of_input.push(slot);
+            let n = chunk.len();
+            voxels.add_chunk::<true>(
+                [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
+                &[],
+                slots,
+            );
         }
-        for (a, r) in sums[slot as usize].iter_mut().zip(&run) {
-            *a += r;
+        VoxelDown {
+            points: voxels.finish(),
+            voxel_of_input,
         }
-    } else {
-        // Huge extents: no boundary tables; keys block by block.
-        let blocks = points.chunks_exact(BLOCK);
-        let rest = blocks.remainder();
-        let mut keys = [0u64; BLOCK];
-        for block in blocks {
-            let block: &[Point3; BLOCK] = block
-                .try_into()
-                .map_err(|_| PgError::invalid("points", "internal: block size"))?;
-            grid.block_keys(block, &mut keys);
-            for (p, &key) in block.iter().zip(&keys) {
-                acc.add(key, p);
-            }
-        }
-        for p in rest {
-            acc.add(grid.key(std::array::from_fn(|k| grid.exact(p[k], k))), p);
-        }
-        acc.flush();
     }
-    let points = acc
-        .sums
-        .iter()
-        .map(|s| {
-            [
-                (s[0] / s[3]) as f32,
-                (s[1] / s[3]) as f32,
-                (s[2] / s[3]) as f32,
-            ]
-        })
-        .collect();
-    Ok(VoxelDown {
-        points,
-        voxel_of_input: acc.voxel_of_input,
+}
+
+/// Voxel centroids of a depth image's points and, per pixel, its voxel.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DepthVoxels {
+    /// Centroids, in the order the voxels are first touched (row-major).
+    pub points: Vec<Point3>,
+    /// With `pixel_map`: per pixel of the image (row-major `height x width`),
+    /// the index of its voxel in `points`, or -1 for a pixel without a point.
+    pub voxel_of_pixel: Option<Vec<i32>>,
+}
+
+/// Voxel down-sampling of a depth image's points without materialising them:
+/// exactly `voxel_down_sample(&depth_to_points(depth, intr, opts)?.points,
+/// voxel)` — the same f32 points, the same voxels in the same order, the same
+/// f64 sums — in one bounds pass and one voxel pass over the rows.
+///
+/// # Errors
+/// As [`crate::depth::depth_to_points`] and [`voxel_down_sample`].
+pub fn depth_to_voxels(
+    depth: DepthImage<'_>,
+    intr: &Intrinsics,
+    opts: &DepthOptions,
+    voxel: f64,
+    pixel_map: bool,
+) -> Result<DepthVoxels> {
+    crate::check_positive(voxel, "voxel")?;
+    let scan = RowScan::new(depth, intr, opts)?;
+    depth_voxels(&scan, intr.pixel_count(), voxel, pixel_map)
+}
+
+simd_dispatch! {
+fn depth_voxels(
+    scan: &RowScan<'_>,
+    pixel_count: usize,
+    voxel: f64,
+    pixel_map: bool,
+) -> Result<DepthVoxels> {
+    let ncols = scan.cols.len();
+    let mut z_row = vec![0f32; ncols];
+    // Bounds of the kept points. Per row, x and z in lanes so that the loop
+    // vectorises; y = y_of_v * z is monotone in z (rounding is monotone), so
+    // the row's y bounds are y_of_v times its z bounds.
+    const LANES: usize = 16;
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    let mut seen = 0usize;
+    let mut first: Option<Point3> = None;
+    for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
+        scan.fill_z(v, &mut z_row);
+        let (mut x_lo, mut x_hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+        let (mut z_lo, mut z_hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+        let mut kept = [0u32; LANES];
+        let zs = z_row.chunks_exact(LANES);
+        let xs = scan.x_of_u.chunks_exact(LANES);
+        let (z_tail, x_tail) = (zs.remainder(), xs.remainder());
+        let mut lane = |l: usize, z: f32, x_of_u: f32| {
+            let keep = scan.keep(z);
+            let x = x_of_u * z;
+            kept[l] += u32::from(keep);
+            x_lo[l] = if keep & (x < x_lo[l]) { x } else { x_lo[l] };
+            x_hi[l] = if keep & (x > x_hi[l]) { x } else { x_hi[l] };
+            z_lo[l] = if keep & (z < z_lo[l]) { z } else { z_lo[l] };
+            z_hi[l] = if keep & (z > z_hi[l]) { z } else { z_hi[l] };
+        };
+        for (z16, x16) in zs.zip(xs) {
+            for l in 0..LANES {
+                lane(l, z16[l], x16[l]);
+            }
+        }
+        for (l, (&z, &x_of_u)) in z_tail.iter().zip(x_tail).enumerate() {
+            lane(l, z, x_of_u);
+        }
+        let row_kept: u32 = kept.iter().sum();
+        if row_kept == 0 {
+            continue;
+        }
+        seen += row_kept as usize;
+        if first.is_none() {
+            first = z_row.iter().zip(&scan.x_of_u).find(|(&z, _)| scan.keep(z)).map(|(&z, &x_of_u)| [x_of_u * z, y_of_v * z, z]);
+        }
+        let fold = |a: &[f32; LANES], f: fn(f32, f32) -> f32, init: f32| a.iter().copied().fold(init, f);
+        let (zmin, zmax) = (fold(&z_lo, f32::min, f32::INFINITY), fold(&z_hi, f32::max, f32::NEG_INFINITY));
+        let (ya, yb) = (y_of_v * zmin, y_of_v * zmax);
+        lo[0] = lo[0].min(fold(&x_lo, f32::min, f32::INFINITY));
+        hi[0] = hi[0].max(fold(&x_hi, f32::max, f32::NEG_INFINITY));
+        lo[1] = lo[1].min(ya.min(yb));
+        hi[1] = hi[1].max(ya.max(yb));
+        lo[2] = lo[2].min(zmin);
+        hi[2] = hi[2].max(zmax);
+    }
+    let Some(first) = first else {
+        return Ok(DepthVoxels {
+            points: Vec::new(),
+            voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
+        });
+    };
+    if lo.iter().chain(&hi).any(|b| !b.is_finite()) {
+        // As `voxel_down_sample` rejects the non-finite points
+        // `depth_to_points` makes of such an image.
+        return Err(PgError::invalid(
+            "depth",
+            "back-projects to non-finite points (depth too large for the ray slopes)",
+        ));
+    }
+    let mut voxels = Voxels::new(grid_for(lo, hi, voxel)?, seen, first);
+    let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
+    let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
+    let mut valid = vec![0u8; ncols];
+    let mut slots = vec![0u32; ncols];
+    for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
+        scan.fill_z(v, &mut z_row);
+        for i in 0..ncols {
+            let keep = scan.keep(z_row[i]);
+            // No-data pixels become the origin of the camera, weight 0.
+            let z = if keep { z_row[i] } else { 0.0 };
+            (x_row[i], y_row[i], z_row[i]) = (scan.x_of_u[i] * z, y_of_v * z, z);
+            valid[i] = u8::from(keep);
+        }
+        for start in (0..ncols).step_by(CHUNK) {
+            let end = (start + CHUNK).min(ncols);
+            voxels.add_chunk::<false>(
+                [&x_row[start..end], &y_row[start..end], &z_row[start..end]],
+                &valid[start..end],
+                &mut slots[start..end],
+            );
+        }
+        if let Some(map) = map.as_mut() {
+            let row = scan.row_start(v);
+            for ((&u, &slot), &keep) in scan.cols.iter().zip(&slots).zip(&valid) {
+                map[row + u] = if keep != 0 { slot as i32 } else { -1 };
+            }
+        }
+    }
+    Ok(DepthVoxels {
+        points: voxels.finish(),
+        voxel_of_pixel: map,
     })
+}
 }
 
 #[cfg(test)]
@@ -605,5 +716,90 @@ mod tests {
         check_against_reference(&cloud, 0.013); // boundary tables
         let wide: Vec<Point3> = (0..20_000).map(|_| [rnd() * 100.0, rnd(), rnd()]).collect();
         check_against_reference(&wide, 0.001); // 100k cells on x: per-point keys
+    }
+
+    /// A depth image with no-data pixels, quantised depth and a depth edge.
+    fn depth_image(w: u32, h: u32) -> Vec<u16> {
+        (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                if (u * 7 + v * 13) % 29 == 0 {
+                    0 // no data
+                } else if u > w / 2 && v > h / 3 {
+                    350 + (u + v) as u16 % 5 // a box face in front
+                } else {
+                    500 + (v * 3 + u) as u16 / 4 // a tilted table
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn depth_to_voxels_is_voxel_down_sample_of_depth_to_points() {
+        use crate::depth::depth_to_points;
+        let (w, h) = (97, 61);
+        let depth = depth_image(w, h);
+        let intr = Intrinsics::new(w, h, 60.0, 61.0, 48.3, 30.1).unwrap();
+        for opts in [
+            DepthOptions::default(),
+            DepthOptions {
+                max_depth_m: 0.6,
+                border_px: 3,
+                stride: 2,
+                ..Default::default()
+            },
+        ] {
+            for image in [
+                DepthImage::U16(&depth),
+                DepthImage::F32(
+                    &depth
+                        .iter()
+                        .map(|&d| f32::from(d) * 1e-3)
+                        .collect::<Vec<_>>(),
+                ),
+            ] {
+                let cloud = depth_to_points(image, &intr, &opts).unwrap();
+                let want = voxel_down_sample(&cloud.points, 0.004).unwrap();
+                let got = depth_to_voxels(image, &intr, &opts, 0.004, true).unwrap();
+                assert_eq!(got.points, want.points); // same voxels, order and sums
+                let map = got.voxel_of_pixel.unwrap();
+                assert_eq!(map.len(), (w * h) as usize);
+                let mut expected = vec![-1; map.len()];
+                for (&px, &v) in cloud.pixels.iter().zip(&want.voxel_of_input) {
+                    expected[px as usize] = v as i32;
+                }
+                assert_eq!(map, expected);
+                let no_map = depth_to_voxels(image, &intr, &opts, 0.004, false).unwrap();
+                assert_eq!(no_map.points, want.points);
+                assert!(no_map.voxel_of_pixel.is_none());
+            }
+        }
+    }
+
+    #[test]
+    fn depth_to_voxels_edge_cases() {
+        let intr = Intrinsics::new(4, 3, 2.0, 2.0, 1.5, 1.0).unwrap();
+        let opts = DepthOptions::default();
+        // No valid pixel: empty, and an all -1 map.
+        let empty = depth_to_voxels(DepthImage::U16(&[0; 12]), &intr, &opts, 0.01, true).unwrap();
+        assert!(empty.points.is_empty());
+        assert_eq!(empty.voxel_of_pixel, Some(vec![-1; 12]));
+        // Leading no-data pixels, then one voxel.
+        let mut d = [0u16; 12];
+        d[7] = 500;
+        d[11] = 501;
+        let one = depth_to_voxels(DepthImage::U16(&d), &intr, &opts, 1.0, true).unwrap();
+        assert_eq!(one.points.len(), 1);
+        assert!((one.points[0][2] - 0.5005).abs() < 1e-6);
+        let map = one.voxel_of_pixel.unwrap();
+        assert_eq!((map[7], map[11], map[0]), (0, 0, -1));
+        // Bad arguments are errors.
+        assert!(depth_to_voxels(DepthImage::U16(&d), &intr, &opts, 0.0, false).is_err());
+        assert!(depth_to_voxels(DepthImage::U16(&d[..5]), &intr, &opts, 0.01, false).is_err());
+        let tiny = depth_to_voxels(DepthImage::F32(&[1e30; 12]), &intr, &opts, 1e-9, false);
+        assert!(tiny.is_err(), "extent beyond the grid");
+        let wide = Intrinsics::new(4, 3, 1e-3, 1e-3, 1e30, -1e30).unwrap();
+        let inf = depth_to_voxels(DepthImage::F32(&[3e38; 12]), &wide, &opts, 1.0, false);
+        assert!(inf.is_err(), "points at infinity");
     }
 }

@@ -14,8 +14,8 @@ mod sampling;
 use arrays::{mat3_out, points_out, polygon, rows_out, vector};
 use errors::{invalid, to_py};
 use numpy::{
-    PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 use std::sync::{Arc, Mutex};
@@ -69,13 +69,31 @@ fn pool() -> PyResult<Arc<rayon::ThreadPool>> {
 fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -> PyResult<T> {
     let pool = pool()?;
     let inline = pool.current_num_threads() == 1;
+    run_on(py, f, (!inline).then_some(&pool))
+}
+
+/// As [`run`], for core functions without parallel loops (depth, voxel,
+/// hull, prism, PCA): always on the calling thread, whatever the pool size.
+/// On the pool they would gain nothing, pay the hand-off, and share the
+/// cores with the pool's idle workers, which spin before they sleep.
+fn run_serial<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce() -> pg_core::Result<T> + Send,
+) -> PyResult<T> {
+    run_on(py, f, None)
+}
+
+/// Release the GIL and run `f` on `pool` (or inline), mapping errors and
+/// panics to Python exceptions.
+fn run_on<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce() -> pg_core::Result<T> + Send,
+    pool: Option<&rayon::ThreadPool>,
+) -> PyResult<T> {
     let out = py.detach(|| {
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            if inline {
-                f()
-            } else {
-                pool.install(f)
-            }
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match pool {
+            Some(pool) => pool.install(f),
+            None => f(),
         }))
     });
     match out {
@@ -118,6 +136,7 @@ fn get_num_threads() -> PyResult<usize> {
 
 /// (points (N, 3) f32, one u32 index per point).
 type PointsAndIndices<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>);
+type PointsAndPixelMap<'py> = (Bound<'py, PyArray2<f32>>, Option<Bound<'py, PyArray2<i32>>>);
 /// (plane (4,), inliers, iterations).
 type PlaneOut<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>, usize);
 /// (polygon (H, 2), vertices (H, 3), vertex indices).
@@ -196,6 +215,41 @@ impl DepthBuf<'_> {
     }
 }
 
+/// The intrinsics and options shared by the depth-image functions.
+struct DepthArgs {
+    width: u32,
+    height: u32,
+    /// fx, fy, cx, cy in pixels.
+    pinhole: [f64; 4],
+    depth_scale: f64,
+    /// min_depth_m, max_depth_m.
+    range_m: [f64; 2],
+    border_px: i64,
+    stride: i64,
+}
+
+impl DepthArgs {
+    fn into_core(self) -> PyResult<(pg_core::depth::Intrinsics, pg_core::depth::DepthOptions)> {
+        let [fx, fy, cx, cy] = self.pinhole;
+        let intr = pg_core::depth::Intrinsics {
+            width: self.width,
+            height: self.height,
+            fx,
+            fy,
+            cx,
+            cy,
+        };
+        let opts = pg_core::depth::DepthOptions {
+            depth_scale: self.depth_scale,
+            min_depth_m: self.range_m[0],
+            max_depth_m: self.range_m[1],
+            border_px: count(self.border_px, "border_px")?,
+            stride: count(self.stride, "stride")?,
+        };
+        Ok((intr, opts))
+    }
+}
+
 /// Back-project a depth image (H, W) uint16 (raw units, divided by
 /// `depth_scale`) or float32 (metres) into camera-frame points.
 /// Returns `(points (N, 3) float32, pixels (N,) uint32)` where
@@ -218,26 +272,67 @@ fn depth_to_points<'py>(
 ) -> PyResult<PointsAndIndices<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
     let image = buf.image()?;
-    let intr = pg_core::depth::Intrinsics {
+    let (intr, opts) = DepthArgs {
         width,
         height,
-        fx,
-        fy,
-        cx,
-        cy,
-    };
-    let opts = pg_core::depth::DepthOptions {
+        pinhole: [fx, fy, cx, cy],
         depth_scale,
-        min_depth_m,
-        max_depth_m,
-        border_px: count(border_px, "border_px")?,
-        stride: count(stride, "stride")?,
-    };
-    let cloud = run(py, || pg_core::depth::depth_to_points(image, &intr, &opts))?;
+        range_m: [min_depth_m, max_depth_m],
+        border_px,
+        stride,
+    }
+    .into_core()?;
+    let cloud = run_serial(py, || pg_core::depth::depth_to_points(image, &intr, &opts))?;
     Ok((
         points_out(py, cloud.points)?,
         PyArray1::from_vec(py, cloud.pixels),
     ))
+}
+
+/// Depth image straight to voxel centroids: exactly
+/// `voxel_down_sample(depth_to_points(depth, ...)[0], voxel)[0]` (the same
+/// points, voxels, order and sums) without materialising the full cloud.
+/// Returns `(points (M, 3) float32, voxel_of_pixel)`, where
+/// `voxel_of_pixel` is `None`, or with `pixel_map=True` an (H, W) int32
+/// image of each pixel's voxel (-1: no point).
+#[pyfunction]
+#[pyo3(signature = (depth, fx, fy, cx, cy, voxel, *, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1, pixel_map=false))]
+#[allow(clippy::too_many_arguments)]
+fn depth_to_voxels<'py>(
+    py: Python<'py>,
+    depth: &Bound<'py, PyAny>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    voxel: f64,
+    depth_scale: f64,
+    min_depth_m: f64,
+    max_depth_m: f64,
+    border_px: i64,
+    stride: i64,
+    pixel_map: bool,
+) -> PyResult<PointsAndPixelMap<'py>> {
+    let (buf, width, height) = depth_buffer(py, depth)?;
+    let image = buf.image()?;
+    let (intr, opts) = DepthArgs {
+        width,
+        height,
+        pinhole: [fx, fy, cx, cy],
+        depth_scale,
+        range_m: [min_depth_m, max_depth_m],
+        border_px,
+        stride,
+    }
+    .into_core()?;
+    let out = run_serial(py, || {
+        pg_core::voxel::depth_to_voxels(image, &intr, &opts, voxel, pixel_map)
+    })?;
+    let map = match out.voxel_of_pixel {
+        Some(map) => Some(PyArray1::from_vec(py, map).reshape([height as usize, width as usize])?),
+        None => None,
+    };
+    Ok((points_out(py, out.points)?, map))
 }
 
 /// Voxel-grid down-sampling (centroid per voxel, Open3D's grid).
@@ -250,7 +345,7 @@ fn voxel_down_sample<'py>(
 ) -> PyResult<PointsAndIndices<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
-    let out = run(py, || pg_core::voxel::voxel_down_sample(pts, voxel))?;
+    let out = run_serial(py, || pg_core::voxel::voxel_down_sample(pts, voxel))?;
     Ok((
         points_out(py, out.points)?,
         PyArray1::from_vec(py, out.voxel_of_input),
@@ -330,7 +425,7 @@ fn convex_hull_2d<'py>(
     points: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let pts = polygon(points, "points")?;
-    let hull = run(py, || pg_core::hull::convex_hull_2d(&pts))?;
+    let hull = run_serial(py, || pg_core::hull::convex_hull_2d(&pts))?;
     Ok(PyArray1::from_vec(
         py,
         hull.into_iter().map(|i| i as u32).collect(),
@@ -386,7 +481,7 @@ fn prism_crop<'py>(
         margin,
         noise_floor_per_m2: noise_sigmas * sigma_per_m2,
     };
-    let idx = run(py, || pg_core::prism::prism_crop(pts, &plane, &poly, &opts))?;
+    let idx = run_serial(py, || pg_core::prism::prism_crop(pts, &plane, &poly, &opts))?;
     Ok(PyArray1::from_vec(py, idx))
 }
 
@@ -466,7 +561,7 @@ type Pca3<'py> = (
 fn pca<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
-    let r = run(py, || pg_core::pca::pca(pts))?;
+    let r = run_serial(py, || pg_core::pca::pca(pts))?;
     Ok((
         PyArray1::from_vec(py, r.centroid.to_vec()),
         PyArray1::from_vec(py, r.eigenvalues.to_vec()),
@@ -488,7 +583,7 @@ fn box_out<'py>(py: Python<'py>, b: pg_core::pca::OrientedBox) -> PyResult<Pca3<
 fn pca_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
-    let b = run(py, || pg_core::pca::pca_box(pts))?;
+    let b = run_serial(py, || pg_core::pca::pca_box(pts))?;
     box_out(py, b)
 }
 
@@ -806,6 +901,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(depth_to_points, m)?)?;
     m.add_function(wrap_pyfunction!(voxel_down_sample, m)?)?;
+    m.add_function(wrap_pyfunction!(depth_to_voxels, m)?)?;
     m.add_function(wrap_pyfunction!(segment_plane, m)?)?;
     m.add_function(wrap_pyfunction!(plane_hull, m)?)?;
     m.add_function(wrap_pyfunction!(convex_hull_2d, m)?)?;
