@@ -349,21 +349,7 @@ pub(crate) fn dist2(a: &Point3, b: &Point3) -> f64 {
 mod tests {
     use super::*;
 
-    fn cloud(n: usize, seed: u64, scale: f32) -> Vec<Point3> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                let mut c = [0f32; 3];
-                for v in &mut c {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    *v = ((s >> 40) as f32 / (1u64 << 24) as f32) * scale;
-                }
-                c
-            })
-            .collect()
-    }
+    use crate::test_cloud as cloud;
 
     #[test]
     fn radius_query_matches_brute_force() {

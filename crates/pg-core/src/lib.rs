@@ -116,3 +116,21 @@ pub fn check_positive(value: f64, arg: &'static str) -> Result<()> {
         ))
     }
 }
+
+/// Test clouds: `n` points uniform in `[0, scale)^3` from a seeded LCG.
+#[cfg(test)]
+pub(crate) fn test_cloud(n: usize, seed: u64, scale: f32) -> Vec<Point3> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            let mut c = [0f32; 3];
+            for v in &mut c {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                *v = ((s >> 40) as f32 / (1u64 << 24) as f32) * scale;
+            }
+            c
+        })
+        .collect()
+}

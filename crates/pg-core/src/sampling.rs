@@ -659,19 +659,7 @@ mod tests {
     use super::*;
 
     fn cloud(n: usize, seed: u64) -> Vec<Point3> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                let mut c = [0f32; 3];
-                for v in &mut c {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    *v = (s >> 40) as f32 / (1u64 << 24) as f32 * 0.2;
-                }
-                c
-            })
-            .collect()
+        crate::test_cloud(n, seed, 0.2)
     }
 
     fn fps_brute(pts: &[Point3], m: usize, start: usize) -> Vec<u32> {

@@ -17,12 +17,12 @@
 //!   time): the quotient is a multiply by `1 / voxel`, which can differ from
 //!   Open3D's division by an ulp, so a quotient within 1e-9 of an integer is
 //!   redone with the division — the cell is always exactly Open3D's `floor`;
-//! - then one scalar pass sums runs of consecutive same-voxel points in
-//!   registers (consecutive pixels of a depth image mostly share a voxel)
-//!   and, per run, finds the voxel's slot in a two-level map: super-cells of
-//!   4 x 4 x 4 voxels in an open-addressing table, each with a dense block of
-//!   64 slots, so that consecutive runs (neighbouring voxels) hit the block
-//!   already in L1.
+//! - then one scalar pass without data-dependent branches finds each
+//!   point's slot (super-cells of 4 x 4 x 4 voxels, answered from a small
+//!   cache in L1, each with a dense block of 64 slots) and sums runs of
+//!   consecutive same-voxel points (consecutive pixels of a depth image
+//!   mostly share a voxel) as differences of a running prefix sum, added to
+//!   their voxel once per run ([`Voxels`]).
 //!
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
@@ -192,8 +192,8 @@ const SUPER_CACHE: usize = 256;
 /// The state of one down-sampling pass: voxel key -> slot, per-slot sums,
 /// and the voxel of the previous point.
 ///
-/// Slots are numbered from 1. Slot 0 of `sums` is all zeros, read but never
-/// written; block 0 of `blocks` is a scratch target, written but never read.
+/// Slots are numbered from 1. Slot 0 of `sums` and block 0 of `blocks` are
+/// scratch targets: written, never read as data.
 ///
 /// Voxel key -> slot is two levels: a hash table of super-cells of
 /// 4 x 4 x 4 voxels ([`BlockTable`]), each owning a dense block of 64 slots.
@@ -202,13 +202,14 @@ const SUPER_CACHE: usize = 256;
 /// answers those, and the table is only probed on a cache miss.
 ///
 /// The per-point loop has no data-dependent branch but that miss (a few
-/// percent of points): the slot of a new voxel, the block entry written for
-/// it, and the start of a new run are all selects. A point is added to a
-/// running sum `run`, which is stored to its slot after every point; a point
-/// that starts a run reloads `run` from its slot first. The reload address
-/// is that of the scratch slot when the run continues, so the running sum
-/// never waits on the store of the point before it (store-to-load
-/// forwarding would otherwise add its latency to every point).
+/// percent of points): the slot of a new voxel and the block entry written
+/// for it are selects. Sums go through `prefix`, the running sum of every
+/// point so far, which depends on no memory: where a run ends, its slot and
+/// `prefix` are recorded (an unconditional write, kept only at a run
+/// boundary), and after the chunk each run adds `prefix` at its end minus
+/// `prefix` at its start to its voxel. Summing into the voxel per point
+/// would wait on store-to-load forwarding at every point, and a branch per
+/// run would mispredict at most of them (runs are about 2.5 points long).
 struct Voxels {
     grid: Grid,
     supers: BlockTable,
