@@ -14,7 +14,7 @@
 //! points) -> PCA box and plane-aligned box per cluster.
 //!
 //! Everything runs inside a 1-thread rayon pool, so the numbers are
-//! single-core. `cargo bench -p pg-core` takes about a minute.
+//! single-core. The allocator is mimalloc, as in the `pointgrasp` wheel. `cargo bench -p pg-core` takes about a minute.
 
 use criterion::{black_box, Criterion};
 use pg_core::cluster::dbscan;
@@ -29,6 +29,9 @@ use pg_core::Point3;
 use rand_core::{RngCore, SeedableRng};
 use rand_pcg::Pcg64;
 use std::time::Duration;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 

@@ -46,6 +46,10 @@ pub fn dbscan(points: &[Point3], eps: f64, min_points: usize) -> Result<Clusteri
             "must be >= 1 (it counts the point itself)",
         ));
     }
+    crate::check_positive(eps, "eps")?;
+    if let Some(cells) = CellGrid::new(points, eps)? {
+        return Ok(cells.dbscan(points, eps, min_points));
+    }
     let grid = RadiusGrid::new(points, eps)?;
     let is_core = grid.core_flags(eps, min_points);
     Ok(expand(&grid, eps, &is_core))
@@ -68,9 +72,15 @@ pub fn euclidean_clusters(
             format!("{min_size} > max_size {max_size}"),
         ));
     }
-    let grid = RadiusGrid::new(points, eps)?;
-    let all_core = vec![true; points.len()];
-    let comp = expand(&grid, eps, &all_core);
+    crate::check_positive(eps, "eps")?;
+    // Every point is core (min_points = 1): components of the eps graph.
+    let comp = match CellGrid::new(points, eps)? {
+        Some(cells) => cells.dbscan(points, eps, 1),
+        None => {
+            let grid = RadiusGrid::new(points, eps)?;
+            expand(&grid, eps, &vec![true; points.len()])
+        }
+    };
     let mut sizes = vec![0usize; comp.n_clusters];
     for &l in &comp.labels {
         sizes[l as usize] += 1;
@@ -202,6 +212,295 @@ fn expand(grid: &RadiusGrid, eps: f64, is_core: &[bool]) -> Clustering {
     }
 }
 
+/// Cells per point allowed for the dense grid of [`CellGrid`]; beyond it
+/// (a sparse cloud with a large extent) DBSCAN runs on [`RadiusGrid`].
+const DENSE_CELLS_PER_POINT: usize = 32;
+/// The dense grid never has more cells than this (32 MiB of `u32`).
+const DENSE_CELLS_MAX: usize = 1 << 23;
+
+/// Points bucketed into cubic cells of side just under `eps / sqrt(3)`, on
+/// a dense grid over the cloud's bounding box. A cell's diagonal is then
+/// shorter than `eps`, so any two points in one cell are neighbours, and a
+/// point's neighbours lie in the 5 x 5 x 5 cells around its own. That turns
+/// DBSCAN into work per cell (Gunawan 2013; de Berg, Gunawan & Roeloffzen
+/// 2017):
+///
+/// - a cell with at least `min_points` points is all core points, with no
+///   distance computed; in other cells a point counts its own cell's points
+///   and then scans the neighbour cells until it reaches `min_points`;
+/// - core points of one cell are in one cluster, so clusters are connected
+///   components of core cells: two neighbouring core cells are joined
+///   (union-find) when some pair of their core points is within `eps`, a
+///   test skipped for cells already joined, and stopped at the first pair;
+/// - a border point takes the lowest label among the neighbouring core
+///   cells with a core point within `eps` of it.
+///
+/// Labels follow Open3D's order (clusters numbered by their first core
+/// point in input order; a border point goes to the first cluster that
+/// reaches it), which depends only on the data, so this gives exactly the
+/// labels of the breadth-first search on [`RadiusGrid`].
+///
+/// Complexity: O(N + C) to build for C dense cells (bounded by
+/// [`DENSE_CELLS_PER_POINT`] N); neighbour cells are found by a fixed step
+/// in the dense grid (62 steps per core cell for the joins); distance work
+/// only where cells are sparse or not yet joined.
+struct CellGrid {
+    /// The points sorted by cell (ascending input index within a cell), f64.
+    sorted: Vec<[f64; 3]>,
+    /// `order[k]`: input index of sorted point `k`.
+    order: Vec<u32>,
+    /// Cell `c` holds sorted points `start[c]..start[c + 1]`.
+    start: Vec<u32>,
+    /// Cell of each input point.
+    cell_of_point: Vec<u32>,
+    /// Dense index (a grid padded by two empty cells on every side, so no
+    /// neighbour index leaves it) -> cell id + 1, or 0 for an empty cell.
+    cell_of_dense: Vec<u32>,
+    dense_of_cell: Vec<u32>,
+    /// Dense-index steps to the 124 cells within two cells, nearest first.
+    deltas: Vec<isize>,
+}
+
+impl CellGrid {
+    /// The grid, or `None` when the cloud's box needs too many cells.
+    ///
+    /// # Errors
+    /// [`PgError::InvalidArgument`] for non-finite points or more than 2^32.
+    fn new(points: &[Point3], eps: f64) -> Result<Option<Self>> {
+        const PAD: usize = 2;
+        if points.len() >= u32::MAX as usize {
+            return Err(PgError::invalid("points", "more than 2^32 points"));
+        }
+        let Some((lo, hi)) = crate::linalg::bounds(points) else {
+            crate::check_finite(points, "points")?;
+            return Ok(None); // empty: the general path handles it
+        };
+        // 1e-6 below eps / sqrt(3): the diagonal stays below eps after any
+        // rounding of the cell computation (relative 1e-16).
+        let side = eps / 3f64.sqrt() * (1.0 - 1e-6);
+        let limit = (DENSE_CELLS_PER_POINT * points.len() + 65_536).min(DENSE_CELLS_MAX);
+        let mut dims = [0usize; 3];
+        let mut cells = 1usize;
+        for k in 0..3 {
+            let extent = (f64::from(hi[k]) - f64::from(lo[k])) / side;
+            if extent >= limit as f64 {
+                return Ok(None);
+            }
+            dims[k] = extent as usize + 1 + 2 * PAD;
+            cells = cells.saturating_mul(dims[k]);
+        }
+        if cells > limit {
+            return Ok(None);
+        }
+        let origin = lo.map(f64::from);
+        let inv = 1.0 / side;
+        let dense: Vec<u32> = points
+            .iter()
+            .map(|p| {
+                let c: [usize; 3] = std::array::from_fn(|k| {
+                    // In range by construction; `min` guards rounding at hi.
+                    (((f64::from(p[k]) - origin[k]) * inv) as usize).min(dims[k] - 1 - 2 * PAD)
+                        + PAD
+                });
+                ((c[2] * dims[1] + c[1]) * dims[0] + c[0]) as u32
+            })
+            .collect();
+        // Counting sort by dense cell; cells numbered in dense order.
+        let mut cell_of_dense = vec![0u32; cells];
+        for &d in &dense {
+            cell_of_dense[d as usize] += 1;
+        }
+        let mut start = Vec::new();
+        let mut dense_of_cell = Vec::new();
+        let mut total = 0u32;
+        for (d, slot) in cell_of_dense.iter_mut().enumerate() {
+            if *slot != 0 {
+                start.push(total);
+                dense_of_cell.push(d as u32);
+                total += *slot;
+                *slot = start.len() as u32;
+            }
+        }
+        start.push(total);
+        let mut fill: Vec<u32> = start[..start.len() - 1].to_vec();
+        let mut order = vec![0u32; points.len()];
+        let mut sorted = vec![[0f64; 3]; points.len()];
+        let mut cell_of_point = vec![0u32; points.len()];
+        for (i, (&d, p)) in dense.iter().zip(points).enumerate() {
+            let c = cell_of_dense[d as usize] - 1;
+            let k = fill[c as usize] as usize;
+            fill[c as usize] += 1;
+            order[k] = i as u32;
+            sorted[k] = p.map(f64::from);
+            cell_of_point[i] = c;
+        }
+        let mut offsets: Vec<[isize; 3]> = Vec::with_capacity(124);
+        for z in -2isize..=2 {
+            for y in -2isize..=2 {
+                for x in -2isize..=2 {
+                    if (x, y, z) != (0, 0, 0) {
+                        offsets.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        offsets.sort_by_key(|o| o.iter().map(|v| v * v).sum::<isize>());
+        let (dx, dy) = (dims[0] as isize, dims[1] as isize);
+        let deltas = offsets
+            .iter()
+            .map(|o| (o[2] * dy + o[1]) * dx + o[0])
+            .collect();
+        Ok(Some(Self {
+            sorted,
+            order,
+            start,
+            cell_of_point,
+            cell_of_dense,
+            dense_of_cell,
+            deltas,
+        }))
+    }
+
+    fn cell_count(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    fn points_of(&self, c: u32) -> std::ops::Range<usize> {
+        self.start[c as usize] as usize..self.start[c as usize + 1] as usize
+    }
+
+    /// The occupied cells within two cells of `c` (not `c`), nearest first;
+    /// with `forward`, only those at a positive dense step (each pair of
+    /// cells is then seen from one side).
+    #[inline]
+    fn neighbours_of(&self, c: u32, forward: bool) -> impl Iterator<Item = u32> + '_ {
+        let d = self.dense_of_cell[c as usize] as isize;
+        self.deltas
+            .iter()
+            .filter(move |&&delta| !forward || delta > 0)
+            .filter_map(move |&delta| {
+                // In the padded grid, two cells from any occupied cell.
+                let id = self.cell_of_dense[(d + delta) as usize];
+                id.checked_sub(1)
+            })
+    }
+
+    /// The squared distance as Open3D (nanoflann) computes it.
+    #[inline]
+    fn d2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+        let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+        dx * dx + dy * dy + dz * dz
+    }
+
+    fn dbscan(&self, points: &[Point3], eps: f64, min_points: usize) -> Clustering {
+        let n = points.len();
+        let eps2 = eps * eps;
+        let cells = self.cell_count();
+        // Core flags by sorted position.
+        let mut core = vec![false; n];
+        for c in 0..cells as u32 {
+            let own = self.points_of(c);
+            if own.len() >= min_points {
+                core[own].fill(true);
+                continue;
+            }
+            for k in own.clone() {
+                let p = &self.sorted[k];
+                let mut count = own.len();
+                'scan: for nb in self.neighbours_of(c, false) {
+                    for q in &self.sorted[self.points_of(nb)] {
+                        count += usize::from(Self::d2(p, q) < eps2);
+                        if count >= min_points {
+                            break 'scan;
+                        }
+                    }
+                }
+                core[k] = count >= min_points;
+            }
+        }
+        // Per cell, its core points (sorted positions), for the pair tests.
+        let core_in = |c: u32| self.points_of(c).filter(|&k| core[k]);
+        let has_core: Vec<bool> = (0..cells as u32)
+            .map(|c| core_in(c).next().is_some())
+            .collect();
+        let mut parent: Vec<u32> = (0..cells as u32).collect();
+        fn find(parent: &mut [u32], mut c: u32) -> u32 {
+            while parent[c as usize] != c {
+                let up = parent[parent[c as usize] as usize];
+                parent[c as usize] = up; // path halving
+                c = up;
+            }
+            c
+        }
+        for c in 0..cells as u32 {
+            if !has_core[c as usize] {
+                continue;
+            }
+            for nb in self.neighbours_of(c, true) {
+                if !has_core[nb as usize] {
+                    continue;
+                }
+                let (rc, rn) = (find(&mut parent, c), find(&mut parent, nb));
+                if rc == rn {
+                    continue;
+                }
+                let close = core_in(c).any(|i| {
+                    let p = &self.sorted[i];
+                    core_in(nb).any(|j| Self::d2(p, &self.sorted[j]) < eps2)
+                });
+                if close {
+                    let (a, b) = (rc.min(rn), rc.max(rn));
+                    parent[b as usize] = a;
+                }
+            }
+        }
+        // Cluster numbers in order of each component's first core point.
+        let mut position = vec![0u32; n];
+        for (k, &i) in self.order.iter().enumerate() {
+            position[i as usize] = k as u32;
+        }
+        let mut label_of_root = vec![NOISE; cells];
+        let mut labels = vec![NOISE; n];
+        let mut next_label = 0i32;
+        for i in 0..n {
+            if core[position[i] as usize] {
+                let root = find(&mut parent, self.cell_of_point[i]) as usize;
+                if label_of_root[root] == NOISE {
+                    label_of_root[root] = next_label;
+                    next_label += 1;
+                }
+                labels[i] = label_of_root[root];
+            }
+        }
+        // Border points: the lowest label of a core point within eps.
+        for i in 0..n {
+            let k = position[i] as usize;
+            if core[k] {
+                continue;
+            }
+            let p = &self.sorted[k];
+            let own = self.cell_of_point[i];
+            let mut best = i32::MAX;
+            for c in std::iter::once(own).chain(self.neighbours_of(own, false)) {
+                if !has_core[c as usize] {
+                    continue;
+                }
+                let label = label_of_root[find(&mut parent, c) as usize];
+                if label < best && core_in(c).any(|j| Self::d2(p, &self.sorted[j]) < eps2) {
+                    best = label;
+                }
+            }
+            if best != i32::MAX {
+                labels[i] = best;
+            }
+        }
+        Clustering {
+            labels,
+            n_clusters: next_label as usize,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,6 +610,57 @@ mod tests {
                 "n={n} eps={eps} min={min_points}"
             );
         }
+    }
+
+    /// The dense-cell DBSCAN gives exactly the breadth-first search's labels
+    /// (uniform clouds: many border points reachable from two clusters;
+    /// a blob with clustered surfaces, as the pipeline sees).
+    #[test]
+    fn cell_grid_matches_radius_grid_search() {
+        let mut surfaces = Vec::new();
+        for (b, c) in [[0.0f32, 0.0, 0.5], [0.07, 0.01, 0.52], [0.3, 0.2, 0.6]]
+            .iter()
+            .enumerate()
+        {
+            for i in 0..900 {
+                let (u, v) = ((i % 30) as f32 * 0.004, (i / 30) as f32 * 0.004);
+                let wobble = ((i * 7 + b) % 11) as f32 * 0.0003;
+                surfaces.push([c[0] + u, c[1] + v, c[2] + wobble + 0.3 * u]);
+            }
+        }
+        let cases: [(Vec<Point3>, f64, usize); 6] = [
+            (crate::test_cloud(3000, 1, 0.3), 0.02, 10),
+            (crate::test_cloud(2000, 2, 0.5), 0.05, 1),
+            (crate::test_cloud(2500, 3, 0.4), 0.03, 5),
+            (crate::test_cloud(1000, 4, 0.5), 0.2, 30),
+            (surfaces.clone(), 0.02, 10),
+            (surfaces, 0.012, 6),
+        ];
+        for (pts, eps, min_points) in cases {
+            let Some(cells) = CellGrid::new(&pts, eps).unwrap() else {
+                panic!("dense grid expected");
+            };
+            let fast = cells.dbscan(&pts, eps, min_points);
+            let grid = RadiusGrid::new(&pts, eps).unwrap();
+            let slow = expand(&grid, eps, &grid.core_flags(eps, min_points));
+            assert_eq!(fast, slow, "eps={eps} min={min_points}");
+            assert!(fast.n_clusters > 0);
+        }
+    }
+
+    /// A sparse cloud with a huge extent takes the general path, same rules.
+    #[test]
+    fn sparse_extent_falls_back_to_radius_grid() {
+        let mut pts = blob([0.0, 0.0, 1.0], 25, 0.005);
+        pts.extend(blob([500.0, 0.0, 1.0], 25, 0.005));
+        assert!(CellGrid::new(&pts, 0.011).unwrap().is_none());
+        let c = dbscan(&pts, 0.011, 5).unwrap();
+        assert_eq!(c.n_clusters, 2);
+        assert_eq!(c.labels, brute_dbscan(&pts, 0.011, 5));
+        assert_eq!(
+            euclidean_clusters(&pts, 0.011, 1, 100).unwrap().n_clusters,
+            2
+        );
     }
 
     #[test]

@@ -282,6 +282,206 @@ impl<'a> RowScan<'a> {
     }
 }
 
+/// Exact bounds of the points a [`RowScan`] makes, their count and the
+/// first one in scan order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ScanBounds {
+    pub lo: Point3,
+    pub hi: Point3,
+    pub kept: usize,
+    pub first: Point3,
+}
+
+/// Per column and per row, the smallest and largest kept depth (raw
+/// sensor units or metres), and the count of kept pixels.
+struct DepthExtremes<T> {
+    col_lo: Vec<T>,
+    col_hi: Vec<T>,
+    row_lo: Vec<T>,
+    row_hi: Vec<T>,
+    kept: usize,
+}
+
+/// Lanes of the per-row reductions: 16 u16 or 8 f32 fill one AVX2 register
+/// twice over, so the loops vectorise.
+const EXTREME_LANES: usize = 16;
+
+/// [`DepthExtremes`] of the kept pixels of `scan` in image `d`, with `keep`
+/// deciding a pixel and `none_lo` / `none_hi` the identities of min / max.
+/// Branch-free, so it vectorises.
+#[inline(always)]
+fn depth_extremes<T: Copy + PartialOrd>(
+    scan: &RowScan<'_>,
+    d: &[T],
+    none_lo: T,
+    none_hi: T,
+    keep: impl Fn(T) -> bool,
+) -> DepthExtremes<T> {
+    const L: usize = EXTREME_LANES;
+    let (ncols, nrows) = (scan.cols.len(), scan.rows.len());
+    let mut ex = DepthExtremes {
+        col_lo: vec![none_lo; ncols],
+        col_hi: vec![none_hi; ncols],
+        row_lo: vec![none_lo; nrows],
+        row_hi: vec![none_hi; nrows],
+        kept: 0,
+    };
+    let mut buf = Vec::new();
+    for r in 0..nrows {
+        let start = scan.row_start(scan.rows[r]);
+        let row = if scan.contiguous {
+            &d[start..start + scan.width]
+        } else {
+            buf.clear();
+            buf.extend(scan.cols.iter().map(|&u| d[start + u]));
+            &buf[..]
+        };
+        // Column extremes: one zipped pass, element-wise, so it vectorises.
+        for ((&d, clo), chi) in row.iter().zip(&mut ex.col_lo).zip(&mut ex.col_hi) {
+            let k = keep(d);
+            *clo = if k & (d < *clo) { d } else { *clo };
+            *chi = if k & (d > *chi) { d } else { *chi };
+        }
+        // Row extremes and count: L independent lanes, reduced at the end.
+        let (mut lo, mut hi, mut kept) = ([none_lo; L], [none_hi; L], [0u32; L]);
+        let mut lane = |l: usize, d: T| {
+            let k = keep(d);
+            lo[l] = if k & (d < lo[l]) { d } else { lo[l] };
+            hi[l] = if k & (d > hi[l]) { d } else { hi[l] };
+            kept[l] += u32::from(k);
+        };
+        let chunks = row.chunks_exact(L);
+        let tail = chunks.remainder();
+        for chunk in chunks {
+            for (l, &d) in chunk.iter().enumerate() {
+                lane(l, d);
+            }
+        }
+        for (l, &d) in tail.iter().enumerate() {
+            lane(l, d);
+        }
+        ex.row_lo[r] = lo.iter().fold(none_lo, |m, &d| if d < m { d } else { m });
+        ex.row_hi[r] = hi.iter().fold(none_hi, |m, &d| if d > m { d } else { m });
+        ex.kept += kept.iter().sum::<u32>() as usize;
+    }
+    ex
+}
+
+simd_dispatch! {
+    fn u16_extremes(scan: &RowScan<'_>, d: &[u16]) -> DepthExtremes<u16> {
+        let (lo, hi) = scan.raw_interval();
+        depth_extremes(scan, d, u16::MAX, 0, |r| (r >= lo) & (r <= hi))
+    }
+}
+
+simd_dispatch! {
+    fn f32_extremes(scan: &RowScan<'_>, d: &[f32]) -> DepthExtremes<f32> {
+        depth_extremes(scan, d, f32::INFINITY, f32::NEG_INFINITY, |z| scan.keep(z))
+    }
+}
+
+impl RowScan<'_> {
+    /// The depth in metres of raw value `raw`, exactly as [`Self::fill_z`].
+    #[inline(always)]
+    fn z_of_raw(&self, raw: u16) -> f32 {
+        f32::from(raw) / self.scale
+    }
+
+    /// The raw values `[lo, hi]` whose depth [`Self::keep`] accepts (`lo >
+    /// hi` when none). The depth is monotone in the raw value and `keep` is
+    /// an interval of depths, so its raw values are an interval too; both
+    /// ends are found by bisection on the exact conversion.
+    fn raw_interval(&self) -> (u16, u16) {
+        // Smallest raw value meeting an upward-closed condition (65536: none).
+        let first = |ok: &dyn Fn(u16) -> bool| {
+            let (mut lo, mut hi) = (0u32, 65536u32);
+            while lo < hi {
+                let mid = (lo + hi) / 2;
+                if ok(mid as u16) {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            lo
+        };
+        let lo = first(&|r| {
+            let z = self.z_of_raw(r);
+            (z > 0.0) & (z >= self.min_z)
+        });
+        let past = first(&|r| self.z_of_raw(r) >= self.max_z);
+        match (
+            u16::try_from(lo),
+            past.checked_sub(1).and_then(|h| u16::try_from(h).ok()),
+        ) {
+            (Ok(lo), Some(hi)) => (lo, hi),
+            _ => (1, 0),
+        }
+    }
+
+    /// Exact bounds of the points this scan makes (`None` when it makes
+    /// none), from per-column and per-row depth extremes instead of every
+    /// point: a pixel's `x = x_of_u * z` and `y = y_of_v * z` are monotone
+    /// in `z` (f32 multiplication by a fixed factor rounds monotonically,
+    /// increasing for a positive factor, decreasing for a negative one), so
+    /// a column's x bounds are its slope times its extreme depths, and a
+    /// row's y bounds likewise.
+    pub fn point_bounds(&self) -> Option<ScanBounds> {
+        match self.depth {
+            DepthImage::U16(d) => {
+                let ex = u16_extremes(self, d);
+                self.bounds_from(&ex, |r| self.z_of_raw(r))
+            }
+            DepthImage::F32(d) => {
+                let ex = f32_extremes(self, d);
+                self.bounds_from(&ex, |z| z)
+            }
+        }
+    }
+
+    fn bounds_from<T: Copy>(
+        &self,
+        ex: &DepthExtremes<T>,
+        z_of: impl Fn(T) -> f32,
+    ) -> Option<ScanBounds> {
+        if ex.kept == 0 {
+            return None;
+        }
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        let mut fold = |axis: usize, a: f32, b: f32| {
+            lo[axis] = lo[axis].min(a.min(b));
+            hi[axis] = hi[axis].max(a.max(b));
+        };
+        let mut first_row = None;
+        for (r, &slope) in self.y_of_v.iter().enumerate() {
+            // A row with no kept pixel keeps its identities (lo > hi).
+            let (a, b) = (z_of(ex.row_lo[r]), z_of(ex.row_hi[r]));
+            if self.keep(a) && self.keep(b) {
+                fold(1, slope * a, slope * b);
+                fold(2, a, b);
+                first_row.get_or_insert(r);
+            }
+        }
+        for (c, &slope) in self.x_of_u.iter().enumerate() {
+            let (a, b) = (z_of(ex.col_lo[c]), z_of(ex.col_hi[c]));
+            if self.keep(a) && self.keep(b) {
+                fold(0, slope * a, slope * b);
+            }
+        }
+        let r = first_row?;
+        let mut z_row = vec![0f32; self.cols.len()];
+        self.fill_z(self.rows[r], &mut z_row);
+        let c = z_row.iter().position(|&z| self.keep(z))?;
+        let z = z_row[c];
+        Some(ScanBounds {
+            lo,
+            hi,
+            kept: ex.kept,
+            first: [self.x_of_u[c] * z, self.y_of_v[r] * z, z],
+        })
+    }
+}
+
 /// Back-project a depth image into camera-frame points.
 ///
 /// # Errors
@@ -340,6 +540,86 @@ mod tests {
             (h as f64 - 1.0) / 2.0,
         )
         .unwrap()
+    }
+
+    /// `point_bounds` equals the bounds and count of `depth_to_points`'s
+    /// points (exact f32), for both image types and every option.
+    #[test]
+    fn point_bounds_are_exact() {
+        let (w, h) = (37u32, 23u32);
+        let mut s = 11u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as u32
+        };
+        let raw: Vec<u16> = (0..w * h)
+            .map(|_| match rnd() % 10 {
+                0 => 0,
+                1 => u16::MAX,
+                _ => (200 + rnd() % 3000) as u16,
+            })
+            .collect();
+        let metres: Vec<f32> = raw
+            .iter()
+            .map(|&r| {
+                if r == 1 {
+                    f32::NAN
+                } else {
+                    f32::from(r) / 997.0
+                }
+            })
+            .collect();
+        let opts = [
+            DepthOptions::default(),
+            DepthOptions {
+                min_depth_m: 0.9,
+                max_depth_m: 2.0,
+                ..Default::default()
+            },
+            DepthOptions {
+                border_px: 3,
+                stride: 2,
+                max_depth_m: 1.5,
+                ..Default::default()
+            },
+            DepthOptions {
+                stride: 3,
+                depth_scale: 997.0,
+                ..Default::default()
+            },
+            DepthOptions {
+                min_depth_m: 10.0,
+                max_depth_m: 11.0,
+                ..Default::default()
+            },
+        ];
+        let i = Intrinsics::new(w, h, 30.0, 31.0, 17.3, 9.8).unwrap();
+        for o in &opts {
+            for img in [DepthImage::U16(&raw), DepthImage::F32(&metres)] {
+                let cloud = depth_to_points(img, &i, o).unwrap();
+                let got = RowScan::new(img, &i, o).unwrap().point_bounds();
+                let Some(&first) = cloud.points.first() else {
+                    assert_eq!(got, None);
+                    continue;
+                };
+                let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+                for p in &cloud.points {
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(p[k]);
+                        hi[k] = hi[k].max(p[k]);
+                    }
+                }
+                let want = ScanBounds {
+                    lo,
+                    hi,
+                    kept: cloud.points.len(),
+                    first,
+                };
+                assert_eq!(got, Some(want), "{o:?}");
+            }
+        }
     }
 
     #[test]

@@ -85,77 +85,198 @@ fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
 /// Below this many points the octagon filter costs more than it saves.
 const FILTER_MIN_POINTS: usize = 64;
 
-/// Indices of the points that are not strictly inside the octagon spanned by
-/// extreme points in the directions of the eight compass points (all of them
-/// when that octagon is degenerate).
-///
-/// Any input points make a valid octagon (it lies inside the hull), so for
-/// large clouds the extremes are taken over every 8th point only; the
-/// octagon is then slightly smaller and a few more points survive. A point
-/// is dropped only when it is more than `tol` inside every edge, so the
-/// octagon's own vertices and anything within rounding of its edges stay.
-fn akl_toussaint(pts: &[[f64; 2]]) -> Vec<usize> {
-    const DIRS: [[f64; 2]; 8] = [
-        [1.0, 0.0],
-        [1.0, 1.0],
-        [0.0, 1.0],
-        [-1.0, 1.0],
-        [-1.0, 0.0],
-        [-1.0, -1.0],
-        [0.0, -1.0],
-        [1.0, -1.0],
-    ];
-    let step = if pts.len() >= 4096 { 8 } else { 1 };
-    let mut best = [0usize; 8];
-    let mut best_dot = [f64::NEG_INFINITY; 8];
-    let mut scale = 0f64;
-    for i in (0..pts.len()).step_by(step) {
-        let p = pts[i];
-        scale = scale.max(p[0].abs()).max(p[1].abs());
-        for k in 0..8 {
-            let d = DIRS[k][0] * p[0] + DIRS[k][1] * p[1];
-            if d > best_dot[k] {
-                best_dot[k] = d;
-                best[k] = i;
+/// Directions of the finer filter polygon; every fourth makes the octagon.
+const DIRECTIONS: usize = 32;
+
+/// Points as two coordinate columns, so the filter loops vectorise.
+#[derive(Debug, Clone, Copy)]
+struct Columns<'a> {
+    u: &'a [f64],
+    v: &'a [f64],
+}
+
+impl Columns<'_> {
+    #[inline]
+    fn at(&self, i: usize) -> [f64; 2] {
+        [self.u[i], self.v[i]]
+    }
+}
+
+/// Unit directions at `TAU k / DIRECTIONS`, counter-clockwise from +u.
+fn directions() -> [[f64; 2]; DIRECTIONS] {
+    std::array::from_fn(|k| {
+        let (s, c) = (std::f64::consts::TAU * k as f64 / DIRECTIONS as f64).sin_cos();
+        [c, s]
+    })
+}
+
+simd_dispatch! {
+    /// For each direction, the first point with the largest dot product
+    /// (`usize::MAX` for no points). All directions are tested per point at
+    /// once, so the loop over them vectorises.
+    fn extremes(pts: Columns<'_>, dirs: &[[f64; 2]; DIRECTIONS]) -> [usize; DIRECTIONS] {
+        let dx: [f64; DIRECTIONS] = std::array::from_fn(|k| dirs[k][0]);
+        let dy: [f64; DIRECTIONS] = std::array::from_fn(|k| dirs[k][1]);
+        let mut best = [usize::MAX; DIRECTIONS];
+        let mut best_dot = [f64::NEG_INFINITY; DIRECTIONS];
+        for (i, (&x, &y)) in pts.u.iter().zip(pts.v).enumerate() {
+            for k in 0..DIRECTIONS {
+                let dot = dx[k] * x + dy[k] * y;
+                let better = dot > best_dot[k];
+                best_dot[k] = if better { dot } else { best_dot[k] };
+                best[k] = if better { i } else { best[k] };
             }
         }
+        best
     }
-    // Extremes in counter-clockwise direction order are the octagon's
-    // vertices counter-clockwise; drop repeats (a vertex extreme in several directions).
-    let mut octagon: Vec<[f64; 2]> = Vec::with_capacity(8);
-    for &i in &best {
-        if octagon.last() != Some(&pts[i]) && octagon.first() != Some(&pts[i]) {
-            octagon.push(pts[i]);
+}
+
+/// The polygon through the points `pts[i]` for `i` in `extreme` (extreme
+/// points in counter-clockwise directions), repeats dropped; `None` when it
+/// has no area.
+///
+/// Its vertices are input points, so it lies inside the hull, and extreme
+/// points in increasing direction angle run counter-clockwise around the
+/// hull, so the polygon is convex and counter-clockwise.
+fn extreme_polygon(
+    pts: Columns<'_>,
+    extreme: impl Iterator<Item = usize>,
+) -> Option<Vec<[f64; 2]>> {
+    let mut polygon: Vec<[f64; 2]> = Vec::with_capacity(DIRECTIONS);
+    for i in extreme {
+        if i == usize::MAX {
+            return None;
+        }
+        let p = pts.at(i);
+        if polygon.last() != Some(&p) && polygon.first() != Some(&p) {
+            polygon.push(p);
         }
     }
-    let n = octagon.len();
-    if n < 3 || polygon_area(&octagon) <= 0.0 {
-        return (0..pts.len()).collect();
+    (polygon.len() >= 3 && polygon_area(&polygon) > 0.0).then_some(polygon)
+}
+
+/// The points `pts[ix]` as new columns.
+fn gather(pts: Columns<'_>, ix: impl Iterator<Item = usize>) -> (Vec<f64>, Vec<f64>) {
+    ix.map(|i| (pts.u[i], pts.v[i])).unzip()
+}
+
+/// Edge lines of a counter-clockwise polygon as unit inward normals and
+/// offsets (`a x + b y + c` is the distance inside the edge's line), padded
+/// to a multiple of four edges by repeating the first, so the test loops
+/// have no remainder.
+fn inward_lines(polygon: &[[f64; 2]]) -> Vec<[f64; 3]> {
+    let n = polygon.len();
+    let padded = n.div_ceil(4) * 4;
+    (0..padded)
+        .map(|k| {
+            let (a, b) = (polygon[k % n], polygon[(k + 1) % n]);
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let len = (ex * ex + ey * ey).sqrt();
+            let (nx, ny) = (-ey / len, ex / len);
+            [nx, ny, -(nx * a[0] + ny * a[1])]
+        })
+        .collect()
+}
+
+simd_dispatch! {
+    /// Indices of the points (all of `pts`, in order) that are not more than
+    /// `tol` inside every line of `lines`: 8 points at a time, branch-free
+    /// but for the rare chunk with a survivor.
+    fn not_inside_all(pts: Columns<'_>, lines: &[[f64; 3]], tol: f64) -> Vec<usize> {
+        const W: usize = 8;
+        let mut keep = Vec::with_capacity(pts.u.len() / 8 + 8);
+        let chunks = pts.u.chunks_exact(W).zip(pts.v.chunks_exact(W));
+        let tail = chunks.len() * W;
+        for (c, (cu, cv)) in chunks.enumerate() {
+            let mut depth = [f64::INFINITY; W];
+            for l in lines {
+                for j in 0..W {
+                    let d = l[0] * cu[j] + l[1] * cv[j] + l[2];
+                    depth[j] = if d < depth[j] { d } else { depth[j] };
+                }
+            }
+            let mut outside = 0u32;
+            for (j, &d) in depth.iter().enumerate() {
+                outside |= u32::from(d <= tol) << j;
+            }
+            while outside != 0 {
+                keep.push(c * W + outside.trailing_zeros() as usize);
+                outside &= outside - 1;
+            }
+        }
+        for i in tail..pts.u.len() {
+            let mut depth = f64::INFINITY;
+            for l in lines {
+                let d = l[0] * pts.u[i] + l[1] * pts.v[i] + l[2];
+                depth = if d < depth { d } else { depth };
+            }
+            if depth <= tol {
+                keep.push(i);
+            }
+        }
+        keep
     }
-    // Edge k as a unit inward normal (a, b) and offset c: a x + b y + c is the
-    // distance inside the edge's line. Padded to eight edges by repeating the
-    // first, so the test below is a fixed-size, branch-free loop.
-    let mut lines = [[0f64; 3]; 8];
-    for (k, line) in lines.iter_mut().enumerate() {
-        let (a, b) = (octagon[k % n], octagon[(k + 1) % n]);
-        let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
-        let len = (ex * ex + ey * ey).sqrt();
-        let (nx, ny) = (-ey / len, ex / len);
-        *line = [nx, ny, -(nx * a[0] + ny * a[1])];
+}
+
+simd_dispatch! {
+    /// The largest `|x|` (0 for none), in eight independent lanes so the
+    /// loop vectorises.
+    fn max_abs(xs: &[f64]) -> f64 {
+        let mut lanes = [0f64; 8];
+        let chunks = xs.chunks_exact(8);
+        let tail = chunks.remainder();
+        for c in chunks {
+            for (m, x) in lanes.iter_mut().zip(c) {
+                *m = if x.abs() > *m { x.abs() } else { *m };
+            }
+        }
+        tail.iter().chain(&lanes).fold(0f64, |m, x| m.max(x.abs()))
     }
+}
+
+/// Indices (ascending) of the points that may be hull vertices: the
+/// Akl–Toussaint filter, twice.
+///
+/// 1. The octagon of the extremes in the eight compass directions, taken
+///    over every 8th point of a large cloud (any points give a valid inner
+///    polygon; a subsample only makes it slightly smaller), drops all but a
+///    band along the boundary.
+/// 2. The polygon of the extremes of those survivors in 32 directions —
+///    which are extremes of the whole cloud, as every hull vertex survives
+///    step 1 — drops most of the band.
+///
+/// A point is dropped only when it is more than `tol` inside every edge, so
+/// polygon vertices and anything within rounding of an edge stay. When a
+/// polygon is degenerate (no area), its step keeps every point.
+fn akl_toussaint(pts: Columns<'_>) -> Vec<usize> {
+    let n = pts.u.len();
+    let scale = max_abs(pts.u).max(max_abs(pts.v));
     let tol = 1e-9 * (1.0 + scale);
-    let mut keep = Vec::with_capacity(pts.len() / 8 + 8);
-    for (i, p) in pts.iter().enumerate() {
-        let mut depth = f64::INFINITY;
-        for l in &lines {
-            let d = l[0] * p[0] + l[1] * p[1] + l[2];
-            depth = if d < depth { d } else { depth };
-        }
-        if depth <= tol {
-            keep.push(i);
-        }
+    let dirs = directions();
+    let step = if n >= 4096 { 8 } else { 1 };
+    let (su, sv) = gather(pts, (0..n).step_by(step));
+    let sample = Columns { u: &su, v: &sv };
+    let sample_extremes = extremes(sample, &dirs);
+    let octagon = extreme_polygon(
+        sample,
+        sample_extremes.iter().step_by(DIRECTIONS / 8).copied(),
+    );
+    let coarse = match octagon {
+        Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
+        None => (0..n).collect(),
+    };
+    if coarse.len() < FILTER_MIN_POINTS {
+        return coarse;
     }
-    keep
+    let (bu, bv) = gather(pts, coarse.iter().copied());
+    let band = Columns { u: &bu, v: &bv };
+    match extreme_polygon(band, extremes(band, &dirs).into_iter()) {
+        Some(polygon) => not_inside_all(band, &inward_lines(&polygon), tol)
+            .into_iter()
+            .map(|k| coarse[k])
+            .collect(),
+        None => coarse,
+    }
 }
 
 /// Indices of the convex hull vertices of `pts`, counter-clockwise, no
@@ -168,26 +289,34 @@ pub fn convex_hull_2d(pts: &[[f64; 2]]) -> Result<Vec<usize>> {
     if pts.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
         return Err(PgError::invalid("points", "non-finite coordinate"));
     }
-    if pts.len() < 3 {
-        return Err(PgError::too_few("convex_hull", pts.len(), 3));
+    let u: Vec<f64> = pts.iter().map(|p| p[0]).collect();
+    let v: Vec<f64> = pts.iter().map(|p| p[1]).collect();
+    hull_of_columns(Columns { u: &u, v: &v })
+}
+
+/// [`convex_hull_2d`] of finite points given as columns.
+fn hull_of_columns(pts: Columns<'_>) -> Result<Vec<usize>> {
+    let n = pts.u.len();
+    if n < 3 {
+        return Err(PgError::too_few("convex_hull", n, 3));
     }
-    let order: Vec<usize> = if pts.len() >= FILTER_MIN_POINTS {
+    let order: Vec<usize> = if n >= FILTER_MIN_POINTS {
         akl_toussaint(pts)
     } else {
-        (0..pts.len()).collect()
+        (0..n).collect()
     };
     monotone_chain(pts, order)
 }
 
 /// Andrew's monotone chain over `pts[order]`.
-fn monotone_chain(pts: &[[f64; 2]], mut order: Vec<usize>) -> Result<Vec<usize>> {
+fn monotone_chain(pts: Columns<'_>, mut order: Vec<usize>) -> Result<Vec<usize>> {
     order.sort_unstable_by(|&a, &b| {
-        pts[a][0]
-            .total_cmp(&pts[b][0])
-            .then(pts[a][1].total_cmp(&pts[b][1]))
+        pts.u[a]
+            .total_cmp(&pts.u[b])
+            .then(pts.v[a].total_cmp(&pts.v[b]))
             .then(a.cmp(&b))
     });
-    order.dedup_by(|a, b| pts[*a] == pts[*b]);
+    order.dedup_by(|a, b| pts.at(*a) == pts.at(*b));
     if order.len() < 3 {
         return Err(PgError::degenerate(
             "convex_hull",
@@ -204,7 +333,11 @@ fn monotone_chain(pts: &[[f64; 2]], mut order: Vec<usize>) -> Result<Vec<usize>>
         };
         for &i in iter {
             while hull.len() >= start + 2
-                && cross(pts[hull[hull.len() - 2]], pts[hull[hull.len() - 1]], pts[i]) <= 0.0
+                && cross(
+                    pts.at(hull[hull.len() - 2]),
+                    pts.at(hull[hull.len() - 1]),
+                    pts.at(i),
+                ) <= 0.0
             {
                 hull.pop();
             }
@@ -230,6 +363,31 @@ pub fn polygon_area(poly: &[[f64; 2]]) -> f64 {
         * 0.5
 }
 
+simd_dispatch! {
+    /// Plane coordinates of `points[ix]` as two columns. Indices are clamped
+    /// in the loop and checked after it, so the loop has no early exit and
+    /// vectorises (gathers).
+    fn project_indexed(frame: &PlaneFrame, points: &[Point3], ix: &[u32]) -> Result<(Vec<f64>, Vec<f64>)> {
+        let last = points.len().saturating_sub(1);
+        let (mut u, mut v) = (vec![0f64; ix.len()], vec![0f64; ix.len()]);
+        let mut out_of_range = false;
+        for ((&i, uo), vo) in ix.iter().zip(&mut u).zip(&mut v) {
+            let i = i as usize;
+            out_of_range |= i > last;
+            let p = points.get(i.min(last)).copied().unwrap_or_default();
+            [*uo, *vo] = frame.to_2d(&p);
+        }
+        if out_of_range || (points.is_empty() && !ix.is_empty()) {
+            let bad = ix.iter().find(|&&i| i as usize >= points.len()).copied().unwrap_or_default();
+            return Err(PgError::invalid(
+                "indices",
+                format!("index {bad} out of range for {} points", points.len()),
+            ));
+        }
+        Ok((u, v))
+    }
+}
+
 /// The hull of a plane's inliers: polygon in the plane frame and its 3-D
 /// vertices (projected onto the plane), plus the input index of each vertex.
 #[derive(Debug, Clone, PartialEq)]
@@ -248,24 +406,16 @@ pub struct PlaneHull {
 pub fn plane_hull(points: &[Point3], idx: Option<&[u32]>, plane: &[f64; 4]) -> Result<PlaneHull> {
     let frame = plane_frame(plane)?;
     crate::check_finite(points, "points")?;
-    let sel: Vec<u32> = match idx {
-        Some(ix) => {
-            if let Some(&bad) = ix.iter().find(|&&i| i as usize >= points.len()) {
-                return Err(PgError::invalid(
-                    "indices",
-                    format!("index {bad} out of range for {} points", points.len()),
-                ));
-            }
-            ix.to_vec()
-        }
-        None => (0..points.len() as u32).collect(),
+    let (u, v) = match idx {
+        Some(ix) => project_indexed(&frame, points, ix)?,
+        None => points
+            .iter()
+            .map(|p| -> (f64, f64) { frame.to_2d(p).into() })
+            .unzip(),
     };
-    let pts2: Vec<[f64; 2]> = sel
-        .iter()
-        .map(|&i| frame.to_2d(&points[i as usize]))
-        .collect();
-    let hull = convex_hull_2d(&pts2)?;
-    let polygon: Vec<[f64; 2]> = hull.iter().map(|&k| pts2[k]).collect();
+    let index_of = |k: usize| idx.map_or(k as u32, |ix| ix[k]);
+    let hull = hull_of_columns(Columns { u: &u, v: &v })?;
+    let polygon: Vec<[f64; 2]> = hull.iter().map(|&k| [u[k], v[k]]).collect();
     let vertices = polygon
         .iter()
         .map(|&xy| {
@@ -273,7 +423,7 @@ pub fn plane_hull(points: &[Point3], idx: Option<&[u32]>, plane: &[f64; 4]) -> R
             [p.x as f32, p.y as f32, p.z as f32]
         })
         .collect();
-    let indices = hull.iter().map(|&k| sel[k]).collect();
+    let indices = hull.iter().map(|&k| index_of(k)).collect();
     Ok(PlaneHull {
         frame,
         polygon,
@@ -321,7 +471,7 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
-        for n in [64, 100, 1000, 5000] {
+        for n in [64, 100, 1000, 5000, 30000] {
             let disc: Vec<[f64; 2]> = (0..n)
                 .map(|_| {
                     let (r, t) = (rnd().sqrt(), rnd() * std::f64::consts::TAU);
@@ -337,9 +487,12 @@ mod tests {
                 .collect();
             for pts in [disc, grid, circle] {
                 let filtered = convex_hull_2d(&pts).unwrap();
-                let unfiltered = monotone_chain(&pts, (0..pts.len()).collect()).unwrap();
+                let u: Vec<f64> = pts.iter().map(|p| p[0]).collect();
+                let v: Vec<f64> = pts.iter().map(|p| p[1]).collect();
+                let cols = Columns { u: &u, v: &v };
+                let unfiltered = monotone_chain(cols, (0..pts.len()).collect()).unwrap();
                 assert_eq!(filtered, unfiltered, "n = {n}");
-                assert!(akl_toussaint(&pts).len() <= pts.len());
+                assert!(akl_toussaint(cols).len() <= pts.len());
             }
         }
     }

@@ -27,6 +27,9 @@
 //! - [`pca`]: principal axes, PCA boxes and plane-aligned minimum-area boxes.
 //! - [`fit`], [`grasp`]: primitive fits and the simple-geometry grasp of one object.
 
+#[macro_use]
+mod simd;
+
 pub mod cluster;
 pub mod depth;
 pub mod error;

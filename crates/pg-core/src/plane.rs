@@ -101,8 +101,49 @@ struct Score {
     sse: f64,
 }
 
+/// A plane's residual in f32: `(nx x + ny y + nz z) + d`, always in this
+/// order, so the scalar and AVX2 kernels round alike.
+#[derive(Clone, Copy)]
+struct PlaneF32 {
+    n: [f32; 3],
+    d: f32,
+    thr: f32,
+}
+
+impl PlaneF32 {
+    fn new(n: &Vector3<f64>, d: f64, thr: f64) -> Self {
+        Self {
+            n: [n.x as f32, n.y as f32, n.z as f32],
+            d: d as f32,
+            thr: thr as f32,
+        }
+    }
+
+    #[inline]
+    fn residual(&self, p: &Point3) -> f32 {
+        self.n[0] * p[0] + self.n[1] * p[1] + self.n[2] * p[2] + self.d
+    }
+}
+
+/// Whether the AVX2 kernels can run here (a cached feature check).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Inlier count and summed squared residual of plane `(n, d)`, or `None` as
 /// soon as the count can no longer reach `must_reach` (it could not win).
+///
+/// Chunks of [`SCORE_CHUNK`] points; inside a chunk, eight lanes of partial
+/// sums (lane `k` takes the points `8 j + k` after the chunk's remainder,
+/// which goes to lane 0 first), so the summation order is fixed and the
+/// AVX2 and scalar kernels give the same bits.
 fn score(
     points: &[Point3],
     n: &Vector3<f64>,
@@ -110,28 +151,29 @@ fn score(
     thr: f64,
     must_reach: usize,
 ) -> Option<Score> {
-    let (nx, ny, nz, d32, t32) = (n.x as f32, n.y as f32, n.z as f32, d as f32, thr as f32);
+    let plane = PlaneF32::new(n, d, thr);
+    let avx2 = has_avx2();
     let mut total = Score { count: 0, sse: 0.0 };
     let mut remaining = points.len();
     for chunk in points.chunks(SCORE_CHUNK) {
-        // Eight lanes of partial sums: independent chains the compiler can
-        // vectorise; the summation order is fixed, so the result is too.
         let mut count = [0u32; 8];
         let mut sse = [0f32; 8];
         let lanes = chunk.chunks_exact(8);
         for p in lanes.remainder() {
-            let r = nx * p[0] + ny * p[1] + nz * p[2] + d32;
-            let inside = r.abs() < t32;
+            let r = plane.residual(p);
+            let inside = r.abs() < plane.thr;
             count[0] += u32::from(inside);
             sse[0] += if inside { r * r } else { 0.0 };
         }
-        for lane in lanes {
-            for (k, p) in lane.iter().enumerate() {
-                let r = nx * p[0] + ny * p[1] + nz * p[2] + d32;
-                let inside = r.abs() < t32;
-                count[k] += u32::from(inside);
-                sse[k] += if inside { r * r } else { 0.0 };
+        let octets = &chunk[..chunk.len() / 8 * 8];
+        if avx2 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe {
+                avx2::score_octets(octets, &plane, &mut count, &mut sse);
             }
+        } else {
+            score_octets(octets, &plane, &mut count, &mut sse);
         }
         total.count += count.iter().map(|&c| c as usize).sum::<usize>();
         total.sse += sse.iter().map(|&e| f64::from(e)).sum::<f64>();
@@ -153,7 +195,16 @@ struct InlierPass {
     sum_sq: [f64; 6],
 }
 
-/// `moments: false` skips the sums (the last pass only needs the inliers).
+/// Moment sums in four lanes (lane `k` sums the points `4 j + k`), in the
+/// order x, y, z, xx, xy, xz, yy, yz, zz.
+type MomentLanes = [[f64; 4]; 9];
+
+/// Inliers of plane `(n, d)` and, unless `moments` is false (the last pass
+/// only needs the inliers), their moments about `shift`.
+///
+/// Four points at a time, branch-free: the inlier test makes a mask, the
+/// masked (zeroed) coordinates go into four lanes of each sum, and the
+/// mask's bits give the inlier indices.
 fn inlier_pass(
     points: &[Point3],
     n: &Vector3<f64>,
@@ -162,46 +213,240 @@ fn inlier_pass(
     shift: Vector3<f64>,
     moments: bool,
 ) -> InlierPass {
-    let (nx, ny, nz, d32, t32) = (n.x as f32, n.y as f32, n.z as f32, d as f32, thr as f32);
+    let plane = PlaneF32::new(n, d, thr);
+    let shift3 = [shift.x, shift.y, shift.z];
     let mut inliers = Vec::with_capacity(points.len());
-    let (mut sum, mut sum_sq) = ([0f64; 3], [0f64; 6]);
-    if !moments {
-        for (i, p) in points.iter().enumerate() {
-            if (nx * p[0] + ny * p[1] + nz * p[2] + d32).abs() < t32 {
-                inliers.push(i as u32);
+    let mut lanes: MomentLanes = [[0.0; 4]; 9];
+    let quads = &points[..points.len() / 4 * 4];
+    if has_avx2() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has AVX2 (checked above).
+        unsafe {
+            avx2::inlier_quads(quads, &plane, shift3, moments, &mut inliers, &mut lanes);
+        }
+    } else {
+        inlier_quads(quads, &plane, shift3, moments, &mut inliers, &mut lanes);
+    }
+    for (k, p) in points[quads.len()..].iter().enumerate() {
+        if plane.residual(p).abs() < plane.thr {
+            inliers.push((quads.len() + k) as u32);
+            if moments {
+                add_moments(&mut lanes, 0, p, shift3);
             }
         }
-        return InlierPass {
-            inliers,
-            shift,
-            sum: Vector3::zeros(),
-            sum_sq,
-        };
     }
-    for (i, p) in points.iter().enumerate() {
-        if (nx * p[0] + ny * p[1] + nz * p[2] + d32).abs() < t32 {
-            inliers.push(i as u32);
-            let (x, y, z) = (
-                f64::from(p[0]) - shift.x,
-                f64::from(p[1]) - shift.y,
-                f64::from(p[2]) - shift.z,
-            );
-            sum[0] += x;
-            sum[1] += y;
-            sum[2] += z;
-            sum_sq[0] += x * x;
-            sum_sq[1] += x * y;
-            sum_sq[2] += x * z;
-            sum_sq[3] += y * y;
-            sum_sq[4] += y * z;
-            sum_sq[5] += z * z;
-        }
-    }
+    let total = |l: &[f64; 4]| l.iter().sum::<f64>();
+    let sums: [f64; 9] = std::array::from_fn(|m| if moments { total(&lanes[m]) } else { 0.0 });
     InlierPass {
         inliers,
         shift,
-        sum: Vector3::new(sum[0], sum[1], sum[2]),
-        sum_sq,
+        sum: Vector3::new(sums[0], sums[1], sums[2]),
+        sum_sq: [sums[3], sums[4], sums[5], sums[6], sums[7], sums[8]],
+    }
+}
+
+/// The scalar kernel of [`score`]: lanes `k` of `count` / `sse` take points
+/// `8 j + k` of `octets` (a multiple of 8 points).
+fn score_octets(octets: &[Point3], plane: &PlaneF32, count: &mut [u32; 8], sse: &mut [f32; 8]) {
+    for lane in octets.chunks_exact(8) {
+        for (k, p) in lane.iter().enumerate() {
+            let r = plane.residual(p);
+            let inside = r.abs() < plane.thr;
+            count[k] += u32::from(inside);
+            sse[k] += if inside { r * r } else { 0.0 };
+        }
+    }
+}
+
+/// The scalar kernel of [`inlier_pass`] over `quads` (a multiple of 4 points).
+fn inlier_quads(
+    quads: &[Point3],
+    plane: &PlaneF32,
+    shift: [f64; 3],
+    moments: bool,
+    inliers: &mut Vec<u32>,
+    lanes: &mut MomentLanes,
+) {
+    for (q, quad) in quads.chunks_exact(4).enumerate() {
+        let mut mask = 0u32;
+        for (k, p) in quad.iter().enumerate() {
+            let hit = plane.residual(p).abs() < plane.thr;
+            mask |= u32::from(hit) << k;
+            if moments && hit {
+                add_moments(lanes, k, p, shift);
+            }
+        }
+        push_bits(inliers, (q * 4) as u32, mask);
+    }
+}
+
+/// Add point `p` (about `shift`) to lane `k` of the moment sums.
+#[inline]
+fn add_moments(lanes: &mut MomentLanes, k: usize, p: &Point3, shift: [f64; 3]) {
+    let x = f64::from(p[0]) - shift[0];
+    let y = f64::from(p[1]) - shift[1];
+    let z = f64::from(p[2]) - shift[2];
+    for (lane, v) in lanes
+        .iter_mut()
+        .zip([x, y, z, x * x, x * y, x * z, y * y, y * z, z * z])
+    {
+        lane[k] += v;
+    }
+}
+
+/// Push `base + b` for every set bit `b` of `mask`, lowest first.
+#[inline]
+fn push_bits(out: &mut Vec<u32>, base: u32, mut mask: u32) {
+    while mask != 0 {
+        out.push(base + mask.trailing_zeros());
+        mask &= mask - 1;
+    }
+}
+
+/// AVX2 kernels of [`score`] and [`inlier_pass`]: the same arithmetic in the
+/// same order as their scalar loops (no FMA), so the results are identical.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{MomentLanes, PlaneF32};
+    use crate::Point3;
+    use std::arch::x86_64::*;
+
+    /// Row `m`: the positions of the set bits of the 4-bit mask `m`, lowest
+    /// first (the rest is padding).
+    const PACK: [[i32; 4]; 16] = {
+        let mut table = [[0i32; 4]; 16];
+        let mut m = 0;
+        while m < 16 {
+            let (mut bit, mut k) = (0, 0);
+            while bit < 4 {
+                if m & (1 << bit) != 0 {
+                    table[m][k] = bit;
+                    k += 1;
+                }
+                bit += 1;
+            }
+            m += 1;
+        }
+        table
+    };
+
+    /// The x, y and z of four points as f32 lanes.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn columns4(q: &[Point3]) -> [__m128; 3] {
+        [0, 1, 2].map(|a| _mm_setr_ps(q[0][a], q[1][a], q[2][a], q[3][a]))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn abs_residual4(plane: &PlaneF32, c: [__m128; 3]) -> (__m128, __m128) {
+        let r = _mm_add_ps(
+            _mm_add_ps(
+                _mm_add_ps(
+                    _mm_mul_ps(_mm_set1_ps(plane.n[0]), c[0]),
+                    _mm_mul_ps(_mm_set1_ps(plane.n[1]), c[1]),
+                ),
+                _mm_mul_ps(_mm_set1_ps(plane.n[2]), c[2]),
+            ),
+            _mm_set1_ps(plane.d),
+        );
+        (r, _mm_andnot_ps(_mm_set1_ps(-0.0), r))
+    }
+
+    /// Lanes `k` of `count` / `sse` take points `8 j + k` of `octets`
+    /// (a multiple of 8 points).
+    #[target_feature(enable = "avx2")]
+    pub(super) fn score_octets(
+        octets: &[Point3],
+        plane: &PlaneF32,
+        count: &mut [u32; 8],
+        sse: &mut [f32; 8],
+    ) {
+        let thr = _mm_set1_ps(plane.thr);
+        let mut acc_count = [_mm_setzero_si128(); 2];
+        // SAFETY: `sse` holds 8 f32; unaligned loads are allowed.
+        let mut acc_sse = unsafe { [_mm_loadu_ps(sse.as_ptr()), _mm_loadu_ps(sse[4..].as_ptr())] };
+        for octet in octets.chunks_exact(8) {
+            for half in 0..2 {
+                let (r, abs) = abs_residual4(plane, columns4(&octet[half * 4..half * 4 + 4]));
+                let hit = _mm_cmplt_ps(abs, thr);
+                // The mask is -1 per hit: subtracting it counts.
+                acc_count[half] = _mm_sub_epi32(acc_count[half], _mm_castps_si128(hit));
+                acc_sse[half] = _mm_add_ps(acc_sse[half], _mm_and_ps(_mm_mul_ps(r, r), hit));
+            }
+        }
+        let mut c = [0u32; 8];
+        // SAFETY: `c` has room for 8 u32 and unaligned stores are allowed.
+        unsafe {
+            _mm_storeu_si128(c.as_mut_ptr().cast(), acc_count[0]);
+            _mm_storeu_si128(c[4..].as_mut_ptr().cast(), acc_count[1]);
+            _mm_storeu_ps(sse.as_mut_ptr(), acc_sse[0]);
+            _mm_storeu_ps(sse[4..].as_mut_ptr(), acc_sse[1]);
+        }
+        for (total, add) in count.iter_mut().zip(c) {
+            *total += add;
+        }
+    }
+
+    /// The inliers of `quads` (a multiple of 4 points) and, with `moments`,
+    /// their moments about `shift` in four lanes.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn inlier_quads(
+        quads: &[Point3],
+        plane: &PlaneF32,
+        shift: [f64; 3],
+        moments: bool,
+        inliers: &mut Vec<u32>,
+        lanes: &mut MomentLanes,
+    ) {
+        let thr = _mm_set1_ps(plane.thr);
+        let shift = shift.map(|s| _mm256_set1_pd(s));
+        // SAFETY (all loads and stores below): each lane array holds 4 f64.
+        let mut acc: [__m256d; 9] = lanes.map(|l| unsafe { _mm256_loadu_pd(l.as_ptr()) });
+        // Inlier indices are written four at a time, packed by a table and
+        // advanced by the hit count (no branch per inlier); 4 spare slots
+        // take the last store's overhang.
+        inliers.reserve(quads.len() + 4);
+        let out = inliers.spare_capacity_mut().as_mut_ptr().cast::<u32>();
+        let mut written = 0usize;
+        for (q, quad) in quads.chunks_exact(4).enumerate() {
+            let c = columns4(quad);
+            let (_, abs) = abs_residual4(plane, c);
+            let hit = _mm_cmplt_ps(abs, thr);
+            let mask = _mm_movemask_ps(hit) as u32;
+            if moments && mask != 0 {
+                let wide = _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_castps_si128(hit)));
+                let [x, y, z] = [0, 1, 2]
+                    .map(|a| _mm256_and_pd(_mm256_sub_pd(_mm256_cvtps_pd(c[a]), shift[a]), wide));
+                let terms = [
+                    x,
+                    y,
+                    z,
+                    _mm256_mul_pd(x, x),
+                    _mm256_mul_pd(x, y),
+                    _mm256_mul_pd(x, z),
+                    _mm256_mul_pd(y, y),
+                    _mm256_mul_pd(y, z),
+                    _mm256_mul_pd(z, z),
+                ];
+                for (a, t) in acc.iter_mut().zip(terms) {
+                    *a = _mm256_add_pd(*a, t);
+                }
+            }
+            let packed = _mm_add_epi32(
+                _mm_set1_epi32((q * 4) as i32),
+                // SAFETY: `mask` < 16 indexes the table; each row is 4 i32.
+                unsafe { _mm_loadu_si128(PACK[mask as usize].as_ptr().cast()) },
+            );
+            // SAFETY: `written + 4 <= quads.len() + 4`, within the reserve.
+            unsafe { _mm_storeu_si128(out.add(written).cast(), packed) };
+            written += mask.count_ones() as usize;
+        }
+        // SAFETY: the first `written` slots past the old length were stored.
+        unsafe { inliers.set_len(inliers.len() + written) };
+        for (l, a) in lanes.iter_mut().zip(acc) {
+            unsafe { _mm256_storeu_pd(l.as_mut_ptr(), a) };
+        }
     }
 }
 
@@ -435,6 +680,40 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 kernels give exactly the scalar kernels' counts, sums,
+    /// inliers and moments (bit for bit), hits and misses mixed.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_kernels_match_scalar() {
+        if !has_avx2() {
+            return;
+        }
+        let pts = crate::test_cloud(4000, 9, 0.2);
+        let n = Vector3::new(0.3, -0.2, 0.9).normalize();
+        for thr in [0.0, 0.01, 0.05, 1.0] {
+            let plane = PlaneF32::new(&n, -0.1, thr);
+            let (mut c1, mut e1, mut c2, mut e2) = ([1u32; 8], [0.5f32; 8], [1u32; 8], [0.5f32; 8]);
+            score_octets(&pts, &plane, &mut c1, &mut e1);
+            // SAFETY: AVX2 checked above.
+            unsafe { avx2::score_octets(&pts, &plane, &mut c2, &mut e2) };
+            assert_eq!(c1, c2);
+            assert_eq!(e1.map(f32::to_bits), e2.map(f32::to_bits));
+            for moments in [false, true] {
+                let shift = [0.1, 0.05, -0.02];
+                let (mut i1, mut i2) = (vec![7u32], vec![7u32]);
+                let (mut l1, mut l2) = ([[0.25; 4]; 9], [[0.25; 4]; 9]);
+                inlier_quads(&pts, &plane, shift, moments, &mut i1, &mut l1);
+                // SAFETY: AVX2 checked above.
+                unsafe { avx2::inlier_quads(&pts, &plane, shift, moments, &mut i2, &mut l2) };
+                assert_eq!(i1, i2);
+                assert_eq!(
+                    l1.map(|l| l.map(f64::to_bits)),
+                    l2.map(|l| l.map(f64::to_bits))
+                );
+            }
+        }
+    }
 
     fn table_with_box() -> Vec<Point3> {
         let mut pts = Vec::new();

@@ -27,7 +27,7 @@
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
 
-use crate::depth::{DepthImage, DepthOptions, Intrinsics, RowScan};
+use crate::depth::{DepthImage, DepthOptions, Intrinsics, RowScan, ScanBounds};
 use crate::linalg::{floor_i64, fold_mul, MAX_CELL};
 use crate::{PgError, Point3, Result};
 
@@ -402,35 +402,6 @@ fn grid_for(lo: [f32; 3], hi: [f32; 3], voxel: f64) -> Result<Grid> {
     Ok(Grid::new(origin, hi, voxel))
 }
 
-/// Defines `fn $name`, whose body is compiled twice: with AVX2 and FMA,
-/// called when the CPU has them (chosen at run time), and for the baseline
-/// target. The wheel stays portable while the body's loops (inlined into it)
-/// vectorise 4 f64 lanes wide. Rust never contracts floats into FMAs without
-/// fast-math, so both builds give bit-identical results.
-macro_rules! simd_dispatch {
-    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
-        $(#[$meta])*
-        fn $name($($arg: $ty),*) -> $ret {
-            #[inline(always)]
-            fn body($($arg: $ty),*) -> $ret $body
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2($($arg: $ty),*) -> $ret {
-                    body($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: the CPU supports the features `avx2` is compiled with.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            body($($arg),*)
-        }
-    };
-}
-
 /// Down-sample `points` to voxel centroids.
 ///
 /// # Errors
@@ -508,57 +479,8 @@ fn depth_voxels(
 ) -> Result<DepthVoxels> {
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
-    // Bounds of the kept points. Per row, x and z in lanes so that the loop
-    // vectorises; y = y_of_v * z is monotone in z (rounding is monotone), so
-    // the row's y bounds are y_of_v times its z bounds.
-    const LANES: usize = 16;
-    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-    let mut seen = 0usize;
-    let mut first: Option<Point3> = None;
-    for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
-        scan.fill_z(v, &mut z_row);
-        let (mut x_lo, mut x_hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
-        let (mut z_lo, mut z_hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
-        let mut kept = [0u32; LANES];
-        let zs = z_row.chunks_exact(LANES);
-        let xs = scan.x_of_u.chunks_exact(LANES);
-        let (z_tail, x_tail) = (zs.remainder(), xs.remainder());
-        let mut lane = |l: usize, z: f32, x_of_u: f32| {
-            let keep = scan.keep(z);
-            let x = x_of_u * z;
-            kept[l] += u32::from(keep);
-            x_lo[l] = if keep & (x < x_lo[l]) { x } else { x_lo[l] };
-            x_hi[l] = if keep & (x > x_hi[l]) { x } else { x_hi[l] };
-            z_lo[l] = if keep & (z < z_lo[l]) { z } else { z_lo[l] };
-            z_hi[l] = if keep & (z > z_hi[l]) { z } else { z_hi[l] };
-        };
-        for (z16, x16) in zs.zip(xs) {
-            for l in 0..LANES {
-                lane(l, z16[l], x16[l]);
-            }
-        }
-        for (l, (&z, &x_of_u)) in z_tail.iter().zip(x_tail).enumerate() {
-            lane(l, z, x_of_u);
-        }
-        let row_kept: u32 = kept.iter().sum();
-        if row_kept == 0 {
-            continue;
-        }
-        seen += row_kept as usize;
-        if first.is_none() {
-            first = z_row.iter().zip(&scan.x_of_u).find(|(&z, _)| scan.keep(z)).map(|(&z, &x_of_u)| [x_of_u * z, y_of_v * z, z]);
-        }
-        let fold = |a: &[f32; LANES], f: fn(f32, f32) -> f32, init: f32| a.iter().copied().fold(init, f);
-        let (zmin, zmax) = (fold(&z_lo, f32::min, f32::INFINITY), fold(&z_hi, f32::max, f32::NEG_INFINITY));
-        let (ya, yb) = (y_of_v * zmin, y_of_v * zmax);
-        lo[0] = lo[0].min(fold(&x_lo, f32::min, f32::INFINITY));
-        hi[0] = hi[0].max(fold(&x_hi, f32::max, f32::NEG_INFINITY));
-        lo[1] = lo[1].min(ya.min(yb));
-        hi[1] = hi[1].max(ya.max(yb));
-        lo[2] = lo[2].min(zmin);
-        hi[2] = hi[2].max(zmax);
-    }
-    let Some(first) = first else {
+    let bounds = scan.point_bounds();
+    let Some(ScanBounds { lo, hi, kept: seen, first }) = bounds else {
         return Ok(DepthVoxels {
             points: Vec::new(),
             voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),

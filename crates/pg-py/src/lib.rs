@@ -20,6 +20,14 @@ use numpy::{
 use pyo3::prelude::*;
 use std::sync::{Arc, Mutex};
 
+/// mimalloc serves every Rust allocation of the extension, including the
+/// buffers handed to numpy (freed by Rust when the array dies). The core
+/// allocates a few megabytes per frame; glibc unmaps such blocks on free and
+/// the next frame pays page faults for them (about 1.5 ms of an 8 ms chain
+/// here), while mimalloc keeps them for reuse. polars' wheel does the same.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// A non-negative integer argument: Python ints are signed, so a negative value
 /// must become an error naming the argument, not an OverflowError.
 fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
