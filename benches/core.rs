@@ -14,7 +14,8 @@
 //! points) -> PCA box and plane-aligned box per cluster.
 //!
 //! Everything runs inside a 1-thread rayon pool, so the numbers are
-//! single-core. The allocator is mimalloc, as in the `pointgrasp` wheel. `cargo bench -p pg-core` takes about a minute.
+//! single-core. The allocator is mimalloc with the purge delay of the
+//! `pointgrasp` wheel. `cargo bench -p pg-core` takes about a minute.
 
 use criterion::{black_box, Criterion};
 use pg_core::cluster::dbscan;
@@ -339,6 +340,9 @@ fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
 }
 
 fn main() -> Result<(), BoxError> {
+    // The wheel's purge delay (see pg-py): freed pages stay for a second.
+    // SAFETY: sets a plain integer option (15: `mi_option_purge_delay`).
+    unsafe { libmimalloc_sys::mi_option_set(15, 1000) };
     let frame = render(848, 480, 0)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     pool.install(|| {

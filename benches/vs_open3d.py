@@ -25,8 +25,9 @@ Frames are ``synthetic_frame.render`` (a table seen from 30 cm with three
 boxes and two spheres 0.3-0.6 m away, D435 noise), seeded. Thread counts are
 set for both libraries (``pointgrasp.set_num_threads``,
 ``open3d.utility.set_max_threads``). Each stage is timed inside full chain
-runs; the table shows medians over all runs and frames, in milliseconds, and
-the Open3D / PointGrasp ratio.
+runs, and the two libraries take turns run by run, so a drifting machine
+(a VM's noisy neighbours) weighs on both alike; the table shows medians over
+all runs and frames, in milliseconds, and the Open3D / PointGrasp ratio.
 
 Usage: ``python benches/vs_open3d.py [--quick] [--threads 1 2] [--sizes 848x480]``
 """
@@ -173,17 +174,22 @@ def open3d_chain(frame: sf.Frame, intrinsic, seed: int) -> tuple[Timings, int]:
     return laps, int(labels.max() + 1)
 
 
-def median_runs(
-    run: Callable[[], tuple[Timings, int]], reps: int
-) -> tuple[dict[str, list[float]], int]:
-    run()  # warm-up (allocator, caches, thread pools)
-    out: dict[str, list[float]] = defaultdict(list)
-    clusters = 0
+def interleaved_runs(
+    runners: list[Callable[[], tuple[Timings, int]]], reps: int
+) -> list[tuple[dict[str, list[float]], int]]:
+    """Laps of each runner over `reps` rounds, the runners taking turns within
+    a round, so that both libraries see the same machine (load, clock, noisy
+    neighbours on a VM drift over seconds) rather than one after the other."""
+    for run in runners:
+        run()  # warm-up (allocator, caches, thread pools)
+    out: list[dict[str, list[float]]] = [defaultdict(list) for _ in runners]
+    clusters = [0] * len(runners)
     for _ in range(reps):
-        laps, clusters = run()
-        for k, v in laps.items():
-            out[k].append(v)
-    return out, clusters
+        for k, run in enumerate(runners):
+            laps, clusters[k] = run()
+            for stage, v in laps.items():
+                out[k][stage].append(v)
+    return list(zip(out, clusters))
 
 
 def set_threads(n: int) -> str:
@@ -221,15 +227,16 @@ def main() -> None:
             pg: dict[str, list[float]] = defaultdict(list)
             ref: dict[str, list[float]] = defaultdict(list)
             for i, frame in enumerate(frames):
-                runs, n_pg = median_runs(lambda f=frame, s=i: pointgrasp_chain(f, s), reps)
-                for k, v in runs.items():
-                    pg[k].extend(v)
-                runs, _ = median_runs(lambda f=frame: pointgrasp_unfused(f), reps)
-                for k, v in runs.items():
-                    pg[k].extend(v)
-                runs, n_ref = median_runs(
-                    lambda f=frame, s=i, k=intrinsic: open3d_chain(f, k, s), reps
+                (chain, n_pg), (unfused, _), (runs, n_ref) = interleaved_runs(
+                    [
+                        lambda f=frame, s=i: pointgrasp_chain(f, s),
+                        lambda f=frame: pointgrasp_unfused(f),
+                        lambda f=frame, s=i, k=intrinsic: open3d_chain(f, k, s),
+                    ],
+                    reps,
                 )
+                for k, v in (*chain.items(), *unfused.items()):
+                    pg[k].extend(v)
                 for k, v in runs.items():
                     ref[k].extend(v)
                 if n_pg != n_ref:

@@ -63,21 +63,45 @@ pub fn prism_crop(
     check_options(opts)?;
     let edges = edge_lines(polygon, opts.margin)?;
     crate::check_finite(points, "points")?;
-    let [nx, ny, nz] = [frame.n.x as f32, frame.n.y as f32, frame.n.z as f32];
-    let d = frame.d as f32;
-    let (lo_h, hi_h) = (opts.min_height as f32, opts.max_height as f32);
-    // |h_f32 - h| is a few ulps of |n_x x| + |n_y y| + |n_z z| + |d| (|n| = 1,
-    // plus the f32 rounding of n, d and the limits); 16 ulps is safe.
-    let (ulps, d_abs) = (16.0 * f32::EPSILON, d.abs() + lo_h.abs().max(hi_h.abs()));
-    let mut out = Vec::new();
-    for (i, p) in points.iter().enumerate() {
-        let h = nx * p[0] + ny * p[1] + nz * p[2] + d;
-        let guard = ulps * (p[0].abs() + p[1].abs() + p[2].abs() + d_abs);
-        if h + guard >= lo_h && h - guard <= hi_h && inside(&frame, &edges, p, opts) {
-            out.push(i as u32);
+    let candidates = height_band_candidates(points, &frame, opts);
+    Ok(candidates
+        .into_iter()
+        .filter(|&i| inside(&frame, &edges, &points[i as usize], opts))
+        .collect())
+}
+
+simd_dispatch! {
+    /// Indices (ascending) of the points whose f32 height is in the band
+    /// widened by a bound on its f32 error: a superset of the f64 answer.
+    /// Eight points at a time, branch-free but for a chunk with a hit.
+    fn height_band_candidates(points: &[Point3], frame: &PlaneFrame, opts: &PrismOptions) -> Vec<u32> {
+        let [nx, ny, nz] = [frame.n.x as f32, frame.n.y as f32, frame.n.z as f32];
+        let d = frame.d as f32;
+        let (lo_h, hi_h) = (opts.min_height as f32, opts.max_height as f32);
+        // |h_f32 - h| is a few ulps of |n_x x| + |n_y y| + |n_z z| + |d| (|n| = 1,
+        // plus the f32 rounding of n, d and the limits); 16 ulps is safe.
+        let (ulps, d_abs) = (16.0 * f32::EPSILON, d.abs() + lo_h.abs().max(hi_h.abs()));
+        let maybe = |p: &Point3| {
+            let h = nx * p[0] + ny * p[1] + nz * p[2] + d;
+            let guard = ulps * (p[0].abs() + p[1].abs() + p[2].abs() + d_abs);
+            (h + guard >= lo_h) & (h - guard <= hi_h)
+        };
+        let mut out = Vec::new();
+        let chunks = points.chunks_exact(8);
+        let tail = chunks.len() * 8;
+        for (c, chunk) in chunks.enumerate() {
+            let mut mask = 0u32;
+            for (k, p) in chunk.iter().enumerate() {
+                mask |= u32::from(maybe(p)) << k;
+            }
+            while mask != 0 {
+                out.push((c * 8) as u32 + mask.trailing_zeros());
+                mask &= mask - 1;
+            }
         }
+        out.extend((tail..points.len()).filter(|&i| maybe(&points[i])).map(|i| i as u32));
+        out
     }
-    Ok(out)
 }
 
 fn check_options(opts: &PrismOptions) -> Result<()> {

@@ -11,12 +11,16 @@
 //! order in which voxels are first touched (Open3D's is a hash order, so
 //! compare sorted).
 //!
-//! Complexity: O(N) expected, two passes (bounds, then voxels). Points go
-//! through in chunks (a depth image: a row at a time) as coordinate columns:
-//! - keys in loops LLVM vectorises (AVX2 when the CPU has it, chosen at run
-//!   time): the quotient is a multiply by `1 / voxel`, which can differ from
-//!   Open3D's division by an ulp, so a quotient within 1e-9 of an integer is
-//!   redone with the division — the cell is always exactly Open3D's `floor`;
+//! Complexity: O(N) expected, two passes (bounds, then voxels; for a depth
+//! image the bounds come from per-row and per-column depth extremes, see
+//! [`crate::depth`]). Points go through in chunks (a depth image: a row at a
+//! time) as coordinate columns:
+//! - keys, and the cache line and block index each key's lookup needs, in
+//!   loops LLVM vectorises (AVX-512 or AVX2 when the CPU has them, chosen at
+//!   run time): the quotient is a multiply by `1 / voxel`, which can differ
+//!   from Open3D's division by an ulp, so a quotient within 1e-9 of an
+//!   integer is redone with the division — the cell is always exactly
+//!   Open3D's `floor`;
 //! - then one scalar pass without data-dependent branches finds each
 //!   point's slot (super-cells of 4 x 4 x 4 voxels, answered from a small
 //!   cache in L1, each with a dense block of 64 slots) and sums runs of
@@ -43,6 +47,47 @@ const CHUNK: usize = 512;
 /// A quotient this close to an integer is redone with Open3D's division.
 const CLOSE: f64 = 1e-9;
 
+/// Per point of a chunk: its voxel key, whether its quotient was too close
+/// to an integer to trust ([`CLOSE`]), and the parts of its slot lookup —
+/// its super-cell key plus one (0 marks an empty cache line) and
+/// `line | local << 8`: the super-cell's line in the direct-mapped cache and
+/// the voxel's index in the super-cell's block. Computed in the vectorised
+/// key loop, so the scalar slot loop only looks them up.
+struct KeyLanes {
+    keys: Box<[u64; CHUNK]>,
+    close: Box<[u32; CHUNK]>,
+    tagged: Box<[u64; CHUNK]>,
+    line_local: Box<[u32; CHUNK]>,
+}
+
+impl KeyLanes {
+    fn new() -> Self {
+        Self {
+            keys: Box::new([0; CHUNK]),
+            close: Box::new([0; CHUNK]),
+            tagged: Box::new([0; CHUNK]),
+            line_local: Box::new([0; CHUNK]),
+        }
+    }
+}
+
+/// Cell `cell` on `axis`'s share of `line | local << 8`.
+///
+/// The cache line is spatial, not hashed: [`LINE_BITS`] bits of the
+/// super-cell's x, y and z, so the 1024 lines tile a 256 x 16 x 16 voxel
+/// region and the super-cells one image row sweeps (mostly along x) do not
+/// evict each other before the next rows come back to them.
+/// Inside the block, x varies fastest, so x neighbours share a cache line:
+/// one z-slice of the block (4 x 4 voxels) is 64 bytes.
+#[inline(always)]
+fn line_local_of(cell: u32, axis: usize) -> u32 {
+    const LINE_SHIFT: [u32; 3] = [0, LINE_BITS[0], LINE_BITS[0] + LINE_BITS[1]];
+    const LOCAL_SHIFT: [u32; 3] = [0, 2, 4];
+    let line = ((cell >> 2) & ((1 << LINE_BITS[axis]) - 1)) << LINE_SHIFT[axis];
+    let local = (cell & 3) << LOCAL_SHIFT[axis];
+    line | local << LOCAL_AT
+}
+
 /// Voxel coordinates and keys of points, as Open3D computes them.
 struct Grid {
     origin: [f64; 3],
@@ -52,6 +97,8 @@ struct Grid {
     /// the grid needs (at least 2 bits, for [`SlotMap`]; at most 21:
     /// [`MAX_CELL`]).
     shift: [u32; 2],
+    /// Width of each key field.
+    bits: [u32; 3],
 }
 
 impl Grid {
@@ -65,7 +112,32 @@ impl Grid {
             voxel,
             inv_voxel: 1.0 / voxel,
             shift: [bits[1] + bits[2], bits[2]],
+            bits,
         }
+    }
+
+    /// The cell of each axis packed in `key`.
+    #[inline]
+    fn cells_of(&self, key: u64) -> [u32; 3] {
+        let field = |shift: u32, bits: u32| ((key >> shift) & ((1u64 << bits) - 1)) as u32;
+        [
+            field(self.shift[0], self.bits[0]),
+            field(self.shift[1], self.bits[1]),
+            field(0, self.bits[2]),
+        ]
+    }
+
+    /// [`Lookup`] parts of `key`, as [`Self::chunk_keys`] computes them.
+    #[inline(never)]
+    fn parts(&self, key: u64) -> (u64, u32) {
+        let c = self.cells_of(key);
+        let shifts = [self.shift[0], self.shift[1], 0];
+        let (mut tagged, mut line_local) = (1u64, 0u32);
+        for k in 0..3 {
+            tagged += u64::from(c[k] & !3) << shifts[k];
+            line_local |= line_local_of(c[k], k);
+        }
+        (tagged, line_local)
     }
 
     /// `floor((x - origin) / voxel)` in f64, exactly Open3D's expression.
@@ -84,15 +156,28 @@ impl Grid {
     /// Only valid points must be finite and inside the grid; the others get
     /// garbage keys, which the caller ignores.
     #[inline(always)]
-    fn chunk_keys(&self, cols: [&[f32]; 3], keys: &mut [u64; CHUNK], close: &mut [u32; CHUNK]) {
+    fn chunk_keys(&self, cols: [&[f32]; 3], lanes: &mut KeyLanes) {
         let len = cols[0].len().min(CHUNK);
         let shifts = [self.shift[0], self.shift[1], 0];
+        let KeyLanes {
+            keys,
+            close,
+            tagged,
+            line_local,
+        } = lanes;
         keys[..len].fill(0);
         close[..len].fill(0);
+        tagged[..len].fill(1);
+        line_local[..len].fill(0);
         for axis in 0..3 {
             let (o, inv, shift) = (self.origin[axis], self.inv_voxel, shifts[axis]);
             let col = &cols[axis][..len];
-            for ((key, near), &c) in keys[..len].iter_mut().zip(&mut close[..len]).zip(col) {
+            let outs = keys[..len]
+                .iter_mut()
+                .zip(&mut close[..len])
+                .zip(&mut tagged[..len])
+                .zip(&mut line_local[..len]);
+            for ((((key, near), tag), ll), &c) in outs.zip(col) {
                 // q >= 0.5 for a point of the cloud (the origin is half a voxel
                 // below its minimum), so truncation is the floor.
                 let q = (f64::from(c) - o) * inv;
@@ -111,6 +196,8 @@ impl Grid {
                 let frac = q - f64::from(cell);
                 *near |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
                 *key |= u64::from(cell as u32) << shift;
+                *tag += u64::from(cell as u32 & !3) << shift;
+                *ll |= line_local_of(cell as u32, axis);
             }
         }
     }
@@ -186,8 +273,12 @@ impl BlockTable {
     }
 }
 
+/// Bits of a super-cell's x, y, z in its cache line, and where the voxel's
+/// block index starts in `line | local << LOCAL_AT`.
+const LINE_BITS: [u32; 3] = [6, 2, 2];
+const LOCAL_AT: u32 = 10;
 /// Entries of the direct-mapped cache of recently used super-cells.
-const SUPER_CACHE: usize = 256;
+const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 
 /// The state of one down-sampling pass: voxel key -> slot, per-slot sums,
 /// and the voxel of the previous point.
@@ -198,7 +289,7 @@ const SUPER_CACHE: usize = 256;
 /// Voxel key -> slot is two levels: a hash table of super-cells of
 /// 4 x 4 x 4 voxels ([`BlockTable`]), each owning a dense block of 64 slots.
 /// Consecutive points are neighbouring voxels, nearly always in a super-cell
-/// seen a moment ago: a direct-mapped cache of 256 super-cells (kept in L1)
+/// seen a moment ago: a direct-mapped cache of 1024 super-cells (16 KiB, in L1)
 /// answers those, and the table is only probed on a cache miss.
 ///
 /// The per-point loop has no data-dependent branch but that miss (a few
@@ -217,14 +308,14 @@ struct Voxels {
     blocks: Vec<[u32; 64]>,
     /// (super-cell key + 1, block); 0 is an empty entry.
     cache: Box<[(u64, u32); SUPER_CACHE]>,
-    /// The two low bits of every key field: cleared, a key names its super-cell.
-    low_bits: u64,
     /// Per slot: sum of x, y, z and the count, in f64 like Open3D. Before a
     /// chunk it is grown to hold a new voxel per point, so a new slot needs
     /// no push.
     sums: Vec<[f64; 4]>,
     next_slot: u32,
     prev_key: u64,
+    /// [`Grid::parts`] of `prev_key`.
+    prev_parts: (u64, u32),
     prev_slot: u32,
     /// Sum of every point so far (x, y, z, count), and its value where the
     /// current run started.
@@ -232,15 +323,14 @@ struct Voxels {
     run_start: [f64; 4],
     /// Per finished run of a chunk: its slot and `prefix` at its end.
     ends: Vec<(u32, [f64; 4])>,
-    keys: Box<[u64; CHUNK]>,
-    close: Box<[u32; CHUNK]>,
+    lanes: KeyLanes,
 }
 
 impl Voxels {
     /// A pass over at most `max_points` points, the first of which is `first`.
     fn new(grid: Grid, max_points: usize, first: Point3) -> Self {
-        let shift = grid.shift;
         let first_key = grid.exact_key(first);
+        let first_parts = grid.parts(first_key);
         Self {
             supers: BlockTable::with_capacity(max_points / 64 + 16),
             blocks: {
@@ -249,31 +339,37 @@ impl Voxels {
                 blocks
             },
             cache: Box::new([(0, 0); SUPER_CACHE]),
-            low_bits: (3 << shift[0]) | (3 << shift[1]) | 3,
             grid,
             sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
             next_slot: 1,
             // Points skipped before the first valid one join its voxel with
             // zero weight, which it touches first anyway.
             prev_key: first_key,
+            prev_parts: first_parts,
             prev_slot: 0,
             prefix: [0.0; 4],
             run_start: [0.0; 4],
             ends: vec![(0, [0.0; 4]); CHUNK],
-            keys: Box::new([0; CHUNK]),
-            close: Box::new([0; CHUNK]),
+            lanes: KeyLanes::new(),
         }
     }
 
-    /// The block of super-cell `super_key` on a cache miss.
+    /// The block of super-cell `super_key` on a cache miss (a free function
+    /// of the fields it touches, so the slot loop can hold the key lanes).
     #[inline(never)]
-    fn block_miss(&mut self, super_key: u64, line: usize) -> usize {
-        let fresh = self.blocks.len() as u32;
-        let block = self.supers.get_or_insert(super_key, fresh);
+    fn block_miss(
+        supers: &mut BlockTable,
+        blocks: &mut Vec<[u32; 64]>,
+        cache: &mut [(u64, u32); SUPER_CACHE],
+        super_key: u64,
+        line: usize,
+    ) -> usize {
+        let fresh = blocks.len() as u32;
+        let block = supers.get_or_insert(super_key, fresh);
         if block == fresh {
-            self.blocks.push([0; 64]);
+            blocks.push([0; 64]);
         }
-        self.cache[line] = (super_key + 1, block);
+        cache[line] = (super_key + 1, block);
         block as usize
     }
 
@@ -290,12 +386,15 @@ impl Voxels {
         slot_of_point: &mut [u32],
     ) {
         let len = cols[0].len();
-        self.grid.chunk_keys(cols, &mut self.keys, &mut self.close);
+        self.grid.chunk_keys(cols, &mut self.lanes);
         let [xs, ys, zs] = cols;
+        let lanes = &mut self.lanes;
         // Rare: a quotient too close to an integer to trust the multiply.
         for j in 0..len {
-            if self.close[j] != 0 && (ALL_VALID || valid[j] != 0) {
-                self.keys[j] = self.grid.exact_key([xs[j], ys[j], zs[j]]);
+            if lanes.close[j] != 0 && (ALL_VALID || valid[j] != 0) {
+                let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
+                lanes.keys[j] = key;
+                (lanes.tagged[j], lanes.line_local[j]) = self.grid.parts(key);
             }
         }
         // Room for every point of the chunk being a new voxel; zeroed as
@@ -304,28 +403,36 @@ impl Voxels {
         if self.sums.len() < needed {
             self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
         }
-        let [sx, sy] = self.grid.shift;
-        let low_bits = self.low_bits;
-        let (mut prev_key, mut prev_slot) = (self.prev_key, self.prev_slot);
+        let (mut prev_key, mut prev_parts, mut prev_slot) =
+            (self.prev_key, self.prev_parts, self.prev_slot);
         let (mut prefix, mut run_start) = (self.prefix, self.run_start);
         // Taken out of `self` for the loop (`block_miss` borrows `self`).
         let mut ends = std::mem::take(&mut self.ends);
+        let lanes = &self.lanes;
         let mut n_ends = 0;
         let mut next = self.next_slot;
         for j in 0..len {
             let is_valid = ALL_VALID || valid[j] != 0;
-            let key = if is_valid { self.keys[j] } else { prev_key };
-            let super_key = key & !low_bits;
-            let line = (super_key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 56) as usize % SUPER_CACHE;
+            let key = if is_valid { lanes.keys[j] } else { prev_key };
+            let (tagged, line_local) = if is_valid {
+                (lanes.tagged[j], lanes.line_local[j])
+            } else {
+                prev_parts
+            };
+            let line = (line_local as usize) % SUPER_CACHE;
             let (cached, block) = self.cache[line];
-            let block = if cached == super_key + 1 {
+            let block = if cached == tagged {
                 block as usize
             } else {
-                self.block_miss(super_key, line)
+                Self::block_miss(
+                    &mut self.supers,
+                    &mut self.blocks,
+                    &mut self.cache,
+                    tagged - 1,
+                    line,
+                )
             };
-            // x varies fastest along an image row, so x neighbours share a
-            // cache line: one z-slice of the block (4 x 4 voxels) is 64 bytes.
-            let local = ((key & 3) << 4 | ((key >> sy) & 3) << 2 | ((key >> sx) & 3)) as usize;
+            let local = (line_local >> LOCAL_AT) as usize & 63;
             let entry = self.blocks[block][local];
             let is_new = entry == 0;
             let slot = if is_new { next } else { entry };
@@ -347,7 +454,7 @@ impl Voxels {
                 prefix[k] += point[k];
             }
             slot_of_point[j] = slot - 1;
-            (prev_key, prev_slot) = (key, slot);
+            (prev_key, prev_parts, prev_slot) = (key, (tagged, line_local), slot);
         }
         // Each finished run adds the difference of prefix sums at its ends.
         for &(slot, at_end) in &ends[..n_ends] {
@@ -358,7 +465,7 @@ impl Voxels {
             run_start = at_end;
         }
         self.ends = ends;
-        (self.prev_key, self.prev_slot) = (prev_key, prev_slot);
+        (self.prev_key, self.prev_parts, self.prev_slot) = (prev_key, prev_parts, prev_slot);
         (self.prefix, self.run_start) = (prefix, run_start);
         self.next_slot = next;
     }

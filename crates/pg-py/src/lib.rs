@@ -28,6 +28,17 @@ use std::sync::{Arc, Mutex};
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3 alike;
+/// the binding crate names only some options).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Milliseconds a freed page stays committed before mimalloc returns it to
+/// the kernel (default 10). A frame loop frees its buffers and asks for them
+/// again 33 ms later (30 fps), so the default hands them back in between
+/// and every frame pays the page faults again — 1.5 ms of the chain here.
+/// A second keeps them across frames and still trims an idle process.
+const PURGE_DELAY_MS: std::os::raw::c_long = 1000;
+
 /// A non-negative integer argument: Python ints are signed, so a negative value
 /// must become an error naming the argument, not an OverflowError.
 fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
@@ -416,7 +427,7 @@ fn plane_hull<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let idx = indices.map(|i| arrays::indices(i, "indices")).transpose()?;
-    let hull = run(py, || {
+    let hull = run_serial(py, || {
         pg_core::hull::plane_hull(pts, idx.as_deref(), &plane)
     })?;
     Ok((
@@ -451,7 +462,7 @@ fn plane_coordinates<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
-    let out = run(py, || {
+    let out = run_serial(py, || {
         let f = pg_core::hull::plane_frame(&plane)?;
         pg_core::check_finite(pts, "points")?;
         Ok(pts.iter().map(|q| f.to_2d(q)).collect::<Vec<_>>())
@@ -505,7 +516,7 @@ fn dbscan<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let min_points: usize = count(min_points, "min_points")?;
-    let c = run(py, || pg_core::cluster::dbscan(pts, eps, min_points))?;
+    let c = run_serial(py, || pg_core::cluster::dbscan(pts, eps, min_points))?;
     Ok(PyArray1::from_vec(py, c.labels))
 }
 
@@ -534,7 +545,7 @@ fn euclidean_clusters<'py>(
         }
         Some(v) => usize::try_from(v).unwrap_or(usize::MAX),
     };
-    let c = run(py, || {
+    let c = run_serial(py, || {
         pg_core::cluster::euclidean_clusters(pts, eps, min_size, max_size)
     })?;
     Ok(PyArray1::from_vec(py, c.labels))
@@ -612,7 +623,7 @@ fn plane_aligned_box<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
-    let b = run(py, || {
+    let b = run_serial(py, || {
         pg_core::pca::trimmed_plane_aligned_box(pts, &plane, trim)
     })?;
     box_out(py, b)
@@ -901,6 +912,8 @@ fn vec_out(py: Python<'_>, v: [f64; 3]) -> Bound<'_, PyArray1<f64>> {
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // SAFETY: sets a plain integer option; mimalloc allows it at any time.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, PURGE_DELAY_MS) };
     errors::register(m)?;
     render::register(m)?;
     sampling::register(m)?;
