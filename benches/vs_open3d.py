@@ -26,10 +26,12 @@ boxes and two spheres 0.3-0.6 m away, D435 noise), seeded. Thread counts are
 set for both libraries (``pointgrasp.set_num_threads``,
 ``open3d.utility.set_max_threads``). Each stage is timed inside full chain
 runs, and the two libraries take turns run by run, so a drifting machine
-(a VM's noisy neighbours) weighs on both alike; the table shows medians over
-all runs and frames, in milliseconds, and the Open3D / PointGrasp ratio.
+(a VM's noisy neighbours) weighs on both alike and each starts from the
+caches the other left (``--blocked``: back to back, warm caches); the table
+shows medians over all runs and frames, in milliseconds, and the
+Open3D / PointGrasp ratio.
 
-Usage: ``python benches/vs_open3d.py [--quick] [--threads 1 2] [--sizes 848x480]``
+Usage: ``python benches/vs_open3d.py [--quick] [--blocked] [--threads 1 2] [--sizes 848x480]``
 """
 
 from __future__ import annotations
@@ -174,21 +176,31 @@ def open3d_chain(frame: sf.Frame, intrinsic, seed: int) -> tuple[Timings, int]:
     return laps, int(labels.max() + 1)
 
 
-def interleaved_runs(
-    runners: list[Callable[[], tuple[Timings, int]]], reps: int
+def timed_runs(
+    runners: list[Callable[[], tuple[Timings, int]]], reps: int, blocked: bool
 ) -> list[tuple[dict[str, list[float]], int]]:
-    """Laps of each runner over `reps` rounds, the runners taking turns within
-    a round, so that both libraries see the same machine (load, clock, noisy
-    neighbours on a VM drift over seconds) rather than one after the other."""
+    """Laps of each runner over `reps` runs.
+
+    By default the runners take turns run by run, so both libraries see the
+    same machine (load, clock and a VM's noisy neighbours drift over seconds)
+    and each run starts with the caches the other library left, as a frame
+    does in a live loop that also segments, decides and talks to the glove.
+    `blocked` runs each runner `reps` times in a row instead: the
+    steady state of a loop doing nothing else, warm caches.
+    """
     for run in runners:
         run()  # warm-up (allocator, caches, thread pools)
     out: list[dict[str, list[float]]] = [defaultdict(list) for _ in runners]
     clusters = [0] * len(runners)
-    for _ in range(reps):
-        for k, run in enumerate(runners):
-            laps, clusters[k] = run()
-            for stage, v in laps.items():
-                out[k][stage].append(v)
+    order = (
+        [(k, r) for k in range(len(runners)) for r in range(reps)]
+        if blocked
+        else [(k, r) for r in range(reps) for k in range(len(runners))]
+    )
+    for k, _ in order:
+        laps, clusters[k] = runners[k]()
+        for stage, v in laps.items():
+            out[k][stage].append(v)
     return list(zip(out, clusters))
 
 
@@ -205,6 +217,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="2 frames x 3 runs instead of 3 x 10")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--sizes", nargs="+", default=["640x480", "848x480", "1280x720"])
+    parser.add_argument(
+        "--blocked",
+        action="store_true",
+        help="run each library's repetitions back to back (warm caches) instead of in turns",
+    )
     args = parser.parse_args()
     frames_per_size, reps = (2, 3) if args.quick else (3, 10)
 
@@ -212,7 +229,10 @@ def main() -> None:
         f"pointgrasp {pointgrasp.__version__}, open3d {o3d.__version__}, python {platform.python_version()}, "
         f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
     )
-    print(f"{frames_per_size} frames x {reps} runs per size and thread count; medians in ms\n")
+    mode = "back to back (warm)" if args.blocked else "the libraries in turns"
+    print(
+        f"{frames_per_size} frames x {reps} runs per size and thread count, {mode}; medians in ms\n"
+    )
     header = f"{'size':>9} {'thr':>3} {'stage':>11} {'PointGrasp':>11} {'Open3D':>9} {'O3D/PG':>7}"
     print(header)
     print("-" * len(header))
@@ -227,13 +247,14 @@ def main() -> None:
             pg: dict[str, list[float]] = defaultdict(list)
             ref: dict[str, list[float]] = defaultdict(list)
             for i, frame in enumerate(frames):
-                (chain, n_pg), (unfused, _), (runs, n_ref) = interleaved_runs(
+                (chain, n_pg), (unfused, _), (runs, n_ref) = timed_runs(
                     [
                         lambda f=frame, s=i: pointgrasp_chain(f, s),
                         lambda f=frame: pointgrasp_unfused(f),
                         lambda f=frame, s=i, k=intrinsic: open3d_chain(f, k, s),
                     ],
                     reps,
+                    args.blocked,
                 )
                 for k, v in (*chain.items(), *unfused.items()):
                     pg[k].extend(v)

@@ -282,14 +282,12 @@ impl<'a> RowScan<'a> {
     }
 }
 
-/// Exact bounds of the points a [`RowScan`] makes, their count and the
-/// first one in scan order.
+/// Exact bounds of the points a [`RowScan`] makes, and their count.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct ScanBounds {
     pub lo: Point3,
     pub hi: Point3,
     pub kept: usize,
-    pub first: Point3,
 }
 
 /// Per column and per row, the smallest and largest kept depth (raw
@@ -452,14 +450,12 @@ impl RowScan<'_> {
             lo[axis] = lo[axis].min(a.min(b));
             hi[axis] = hi[axis].max(a.max(b));
         };
-        let mut first_row = None;
         for (r, &slope) in self.y_of_v.iter().enumerate() {
             // A row with no kept pixel keeps its identities (lo > hi).
             let (a, b) = (z_of(ex.row_lo[r]), z_of(ex.row_hi[r]));
             if self.keep(a) && self.keep(b) {
                 fold(1, slope * a, slope * b);
                 fold(2, a, b);
-                first_row.get_or_insert(r);
             }
         }
         for (c, &slope) in self.x_of_u.iter().enumerate() {
@@ -468,16 +464,10 @@ impl RowScan<'_> {
                 fold(0, slope * a, slope * b);
             }
         }
-        let r = first_row?;
-        let mut z_row = vec![0f32; self.cols.len()];
-        self.fill_z(self.rows[r], &mut z_row);
-        let c = z_row.iter().position(|&z| self.keep(z))?;
-        let z = z_row[c];
         Some(ScanBounds {
             lo,
             hi,
             kept: ex.kept,
-            first: [self.x_of_u[c] * z, self.y_of_v[r] * z, z],
         })
     }
 }
@@ -600,10 +590,10 @@ mod tests {
             for img in [DepthImage::U16(&raw), DepthImage::F32(&metres)] {
                 let cloud = depth_to_points(img, &i, o).unwrap();
                 let got = RowScan::new(img, &i, o).unwrap().point_bounds();
-                let Some(&first) = cloud.points.first() else {
+                if cloud.points.is_empty() {
                     assert_eq!(got, None);
                     continue;
-                };
+                }
                 let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
                 for p in &cloud.points {
                     for k in 0..3 {
@@ -615,7 +605,6 @@ mod tests {
                     lo,
                     hi,
                     kept: cloud.points.len(),
-                    first,
                 };
                 assert_eq!(got, Some(want), "{o:?}");
             }

@@ -21,12 +21,12 @@
 //!   from Open3D's division by an ulp, so a quotient within 1e-9 of an
 //!   integer is redone with the division — the cell is always exactly
 //!   Open3D's `floor`;
-//! - then one scalar pass without data-dependent branches finds each
-//!   point's slot (super-cells of 4 x 4 x 4 voxels, answered from a small
-//!   cache in L1, each with a dense block of 64 slots) and sums runs of
-//!   consecutive same-voxel points (consecutive pixels of a depth image
-//!   mostly share a voxel) as differences of a running prefix sum, added to
-//!   their voxel once per run ([`Voxels`]).
+//! - then scalar passes without data-dependent branches split the points
+//!   into runs of consecutive same-voxel points (consecutive pixels of a
+//!   depth image mostly share a voxel), find each run's slot (super-cells
+//!   of 4 x 4 x 4 voxels, answered from a small cache in L1, each with a
+//!   dense block of 64 slots), and add each run's sum — a difference of a
+//!   running prefix sum — to its voxel ([`Voxels`]).
 //!
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
@@ -48,15 +48,13 @@ const CHUNK: usize = 512;
 const CLOSE: f64 = 1e-9;
 
 /// Per point of a chunk: its voxel key, whether its quotient was too close
-/// to an integer to trust ([`CLOSE`]), and the parts of its slot lookup —
-/// its super-cell key plus one (0 marks an empty cache line) and
-/// `line | local << 8`: the super-cell's line in the direct-mapped cache and
-/// the voxel's index in the super-cell's block. Computed in the vectorised
-/// key loop, so the scalar slot loop only looks them up.
+/// to an integer to trust ([`CLOSE`]), and `line | local << LOCAL_AT`: the
+/// line of its super-cell in the direct-mapped cache and the voxel's index
+/// in the super-cell's block. Computed in the vectorised key loop, so the
+/// scalar slot loop does not take the key apart.
 struct KeyLanes {
     keys: Box<[u64; CHUNK]>,
     close: Box<[u32; CHUNK]>,
-    tagged: Box<[u64; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
 }
 
@@ -65,7 +63,6 @@ impl KeyLanes {
         Self {
             keys: Box::new([0; CHUNK]),
             close: Box::new([0; CHUNK]),
-            tagged: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
         }
     }
@@ -127,17 +124,17 @@ impl Grid {
         ]
     }
 
-    /// [`Lookup`] parts of `key`, as [`Self::chunk_keys`] computes them.
+    /// `line | local << LOCAL_AT` of `key`, as [`Self::chunk_keys`] computes it.
     #[inline(never)]
-    fn parts(&self, key: u64) -> (u64, u32) {
+    fn line_local(&self, key: u64) -> u32 {
         let c = self.cells_of(key);
-        let shifts = [self.shift[0], self.shift[1], 0];
-        let (mut tagged, mut line_local) = (1u64, 0u32);
-        for k in 0..3 {
-            tagged += u64::from(c[k] & !3) << shifts[k];
-            line_local |= line_local_of(c[k], k);
-        }
-        (tagged, line_local)
+        (0..3).fold(0, |ll, k| ll | line_local_of(c[k], k))
+    }
+
+    /// The bits of a key that name its super-cell (all but the two low bits
+    /// of each field).
+    fn super_mask(&self) -> u64 {
+        !((3 << self.shift[0]) | (3 << self.shift[1]) | 3)
     }
 
     /// `floor((x - origin) / voxel)` in f64, exactly Open3D's expression.
@@ -162,12 +159,10 @@ impl Grid {
         let KeyLanes {
             keys,
             close,
-            tagged,
             line_local,
         } = lanes;
         keys[..len].fill(0);
         close[..len].fill(0);
-        tagged[..len].fill(1);
         line_local[..len].fill(0);
         for axis in 0..3 {
             let (o, inv, shift) = (self.origin[axis], self.inv_voxel, shifts[axis]);
@@ -175,9 +170,8 @@ impl Grid {
             let outs = keys[..len]
                 .iter_mut()
                 .zip(&mut close[..len])
-                .zip(&mut tagged[..len])
                 .zip(&mut line_local[..len]);
-            for ((((key, near), tag), ll), &c) in outs.zip(col) {
+            for (((key, near), ll), &c) in outs.zip(col) {
                 // q >= 0.5 for a point of the cloud (the origin is half a voxel
                 // below its minimum), so truncation is the floor.
                 let q = (f64::from(c) - o) * inv;
@@ -196,7 +190,6 @@ impl Grid {
                 let frac = q - f64::from(cell);
                 *near |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
                 *key |= u64::from(cell as u32) << shift;
-                *tag += u64::from(cell as u32 & !3) << shift;
                 *ll |= line_local_of(cell as u32, axis);
             }
         }
@@ -292,15 +285,16 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// seen a moment ago: a direct-mapped cache of 1024 super-cells (16 KiB, in L1)
 /// answers those, and the table is only probed on a cache miss.
 ///
-/// The per-point loop has no data-dependent branch but that miss (a few
-/// percent of points): the slot of a new voxel and the block entry written
-/// for it are selects. Sums go through `prefix`, the running sum of every
-/// point so far, which depends on no memory: where a run ends, its slot and
-/// `prefix` are recorded (an unconditional write, kept only at a run
-/// boundary), and after the chunk each run adds `prefix` at its end minus
-/// `prefix` at its start to its voxel. Summing into the voxel per point
-/// would wait on store-to-load forwarding at every point, and a branch per
-/// run would mispredict at most of them (runs are about 2.5 points long).
+/// Points go through three lean loops per chunk (see [`Voxels::add_chunk`]):
+/// over the points, the heads of runs of consecutive same-voxel points
+/// (consecutive pixels mostly share a voxel: a run is about 2.5 points) and
+/// `prefix`, the running sum of every point so far, recorded at each head;
+/// over the runs, a slot per run, with no data-dependent branch but the
+/// cache miss (the slot of a new voxel and the block entry written for it
+/// are selects); and over the runs again, each finished run adds `prefix`
+/// at its end minus `prefix` at its start to its voxel. So the lookup is
+/// paid per run, not per point, and no loop waits on store-to-load
+/// forwarding of a per-point sum or mispredicts a branch per run.
 struct Voxels {
     grid: Grid,
     supers: BlockTable,
@@ -313,24 +307,35 @@ struct Voxels {
     /// no push.
     sums: Vec<[f64; 4]>,
     next_slot: u32,
-    prev_key: u64,
-    /// [`Grid::parts`] of `prev_key`.
-    prev_parts: (u64, u32),
+    /// Key of the last valid point ([`NO_KEY`] before the first).
+    last_key: u64,
+    /// Slot of the current (open) run; 0, the scratch slot, before the first.
     prev_slot: u32,
     /// Sum of every point so far (x, y, z, count), and its value where the
     /// current run started.
     prefix: [f64; 4],
     run_start: [f64; 4],
-    /// Per finished run of a chunk: its slot and `prefix` at its end.
-    ends: Vec<(u32, [f64; 4])>,
+    /// Per run starting in the current chunk: see [`Head`].
+    heads: Box<[Head; CHUNK]>,
     lanes: KeyLanes,
 }
 
+/// No voxel key: keys are below 2^63 ([`MAX_CELL`] fields).
+const NO_KEY: u64 = u64::MAX;
+
+/// A run of same-voxel points starting in the current chunk: the chunk
+/// index of its first point, its slot, and the prefix sums before it (where
+/// the previous run ends).
+#[derive(Debug, Clone, Copy)]
+struct Head {
+    at: u32,
+    slot: u32,
+    prefix: [f64; 4],
+}
+
 impl Voxels {
-    /// A pass over at most `max_points` points, the first of which is `first`.
-    fn new(grid: Grid, max_points: usize, first: Point3) -> Self {
-        let first_key = grid.exact_key(first);
-        let first_parts = grid.parts(first_key);
+    /// A pass over at most `max_points` points.
+    fn new(grid: Grid, max_points: usize) -> Self {
         Self {
             supers: BlockTable::with_capacity(max_points / 64 + 16),
             blocks: {
@@ -342,14 +347,17 @@ impl Voxels {
             grid,
             sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
             next_slot: 1,
-            // Points skipped before the first valid one join its voxel with
-            // zero weight, which it touches first anyway.
-            prev_key: first_key,
-            prev_parts: first_parts,
+            last_key: NO_KEY,
             prev_slot: 0,
             prefix: [0.0; 4],
             run_start: [0.0; 4],
-            ends: vec![(0, [0.0; 4]); CHUNK],
+            heads: Box::new(
+                [Head {
+                    at: 0,
+                    slot: 0,
+                    prefix: [0.0; 4],
+                }; CHUNK],
+            ),
             lanes: KeyLanes::new(),
         }
     }
@@ -375,26 +383,33 @@ impl Voxels {
 
     /// Add a chunk of at most [`CHUNK`] points, given as coordinate columns;
     /// `valid[j] == 0` marks a point to skip (its coordinates must be 0, so
-    /// that it can join the previous point's voxel with zero weight).
-    /// `slot_of_point` receives each point's slot (the previous point's for
-    /// a skipped one).
+    /// that it can join the current run with zero weight). With
+    /// `slot_of_point`, it receives each point's slot (a skipped point gets
+    /// its run's).
+    ///
+    /// Three lean loops instead of one heavy one: (1) over the points, run
+    /// heads (a valid point whose voxel differs from the last valid point's)
+    /// and the prefix sums where each run starts; (2) over the runs, a slot
+    /// each; (3) over the runs, each finished run's sum into its voxel.
     #[inline(always)]
     fn add_chunk<const ALL_VALID: bool>(
         &mut self,
         cols: [&[f32]; 3],
         valid: &[u8],
-        slot_of_point: &mut [u32],
+        slot_of_point: Option<&mut [u32]>,
     ) {
-        let len = cols[0].len();
+        let len = cols[0].len().min(CHUNK);
         self.grid.chunk_keys(cols, &mut self.lanes);
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
-        // Rare: a quotient too close to an integer to trust the multiply.
-        for j in 0..len {
+        // Rare: a quotient too close to an integer to trust the multiply
+        // (checked with a reduction that vectorises before any scalar work).
+        let any_close = lanes.close[..len].iter().fold(0, |a, &c| a | c) != 0;
+        for j in (0..len).filter(|_| any_close) {
             if lanes.close[j] != 0 && (ALL_VALID || valid[j] != 0) {
                 let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
                 lanes.keys[j] = key;
-                (lanes.tagged[j], lanes.line_local[j]) = self.grid.parts(key);
+                lanes.line_local[j] = self.grid.line_local(key);
             }
         }
         // Room for every point of the chunk being a new voxel; zeroed as
@@ -403,22 +418,36 @@ impl Voxels {
         if self.sums.len() < needed {
             self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
         }
-        let (mut prev_key, mut prev_parts, mut prev_slot) =
-            (self.prev_key, self.prev_parts, self.prev_slot);
-        let (mut prefix, mut run_start) = (self.prefix, self.run_start);
-        // Taken out of `self` for the loop (`block_miss` borrows `self`).
-        let mut ends = std::mem::take(&mut self.ends);
-        let lanes = &self.lanes;
-        let mut n_ends = 0;
-        let mut next = self.next_slot;
+        // (1) Run heads and the prefix sums before them. The two writes are
+        // unconditional and only kept (n advanced) at a head; n <= j < CHUNK.
+        let (mut last, mut prefix) = (self.last_key, self.prefix);
+        let heads = &mut self.heads;
+        let mut n = 0;
         for j in 0..len {
             let is_valid = ALL_VALID || valid[j] != 0;
-            let key = if is_valid { lanes.keys[j] } else { prev_key };
-            let (tagged, line_local) = if is_valid {
-                (lanes.tagged[j], lanes.line_local[j])
-            } else {
-                prev_parts
+            let key = self.lanes.keys[j];
+            heads[n % CHUNK] = Head {
+                at: j as u32,
+                slot: 0,
+                prefix,
             };
+            n += usize::from(is_valid & (key != last));
+            last = if is_valid { key } else { last };
+            prefix[0] += f64::from(xs[j]);
+            prefix[1] += f64::from(ys[j]);
+            prefix[2] += f64::from(zs[j]);
+            prefix[3] += if is_valid { 1.0 } else { 0.0 };
+        }
+        // (2) A slot per run, without data-dependent branches but the
+        // cache miss (a few percent of runs).
+        let lanes = &self.lanes;
+        let super_mask = self.grid.super_mask();
+        let mut next = self.next_slot;
+        for head in &mut heads[..n] {
+            let j = head.at as usize;
+            // The super-cell key plus one (0 marks an empty cache line).
+            let tagged = (lanes.keys[j] & super_mask) + 1;
+            let line_local = lanes.line_local[j];
             let line = (line_local as usize) % SUPER_CACHE;
             let (cached, block) = self.cache[line];
             let block = if cached == tagged {
@@ -440,33 +469,33 @@ impl Voxels {
             let (target_block, target) = if is_new { (block, local) } else { (0, 0) };
             self.blocks[target_block][target] = slot;
             next += u32::from(is_new);
-            // Where a run ends, record (its slot, the prefix sum so far); the
-            // write is unconditional and only kept when a run starts here.
-            ends[n_ends] = (prev_slot, prefix);
-            n_ends += usize::from(slot != prev_slot);
-            let point = [
-                f64::from(xs[j]),
-                f64::from(ys[j]),
-                f64::from(zs[j]),
-                if is_valid { 1.0 } else { 0.0 },
-            ];
-            for k in 0..4 {
-                prefix[k] += point[k];
-            }
-            slot_of_point[j] = slot - 1;
-            (prev_key, prev_parts, prev_slot) = (key, (tagged, line_local), slot);
+            head.slot = slot;
         }
-        // Each finished run adds the difference of prefix sums at its ends.
-        for &(slot, at_end) in &ends[..n_ends] {
+        // (3) Each finished run adds the difference of the prefix sums at
+        // its ends. Apart from (2), so that its read-modify-writes do not
+        // stall the slot loop.
+        let (mut slot, mut run_start) = (self.prev_slot, self.run_start);
+        if let Some(out) = slot_of_point {
+            // Points before the first head continue the previous run (slot 0
+            // is the scratch run of leading skipped points: index 0 then).
+            let mut from = 0;
+            let mut run_slot = slot;
+            for head in &heads[..n] {
+                let to = head.at as usize;
+                out[from..to].fill(run_slot.saturating_sub(1));
+                (from, run_slot) = (to, head.slot);
+            }
+            out[from..len].fill(run_slot.saturating_sub(1));
+        }
+        for head in &heads[..n] {
             let total = &mut self.sums[slot as usize];
             for k in 0..4 {
-                total[k] += at_end[k] - run_start[k];
+                total[k] += head.prefix[k] - run_start[k];
             }
-            run_start = at_end;
+            (slot, run_start) = (head.slot, head.prefix);
         }
-        self.ends = ends;
-        (self.prev_key, self.prev_parts, self.prev_slot) = (prev_key, prev_parts, prev_slot);
-        (self.prefix, self.run_start) = (prefix, run_start);
+        (self.last_key, self.prefix) = (last, prefix);
+        (self.prev_slot, self.run_start) = (slot, run_start);
         self.next_slot = next;
     }
 
@@ -525,7 +554,7 @@ pub fn voxel_down_sample(points: &[Point3], voxel: f64) -> Result<VoxelDown> {
 
 simd_dispatch! {
     fn points_voxels(points: &[Point3], grid: Grid) -> VoxelDown {
-        let mut voxels = Voxels::new(grid, points.len(), points[0]);
+        let mut voxels = Voxels::new(grid, points.len());
         let mut voxel_of_input = vec![0u32; points.len()];
         let mut cols = [[0f32; CHUNK]; 3];
         for (chunk, slots) in points.chunks(CHUNK).zip(voxel_of_input.chunks_mut(CHUNK)) {
@@ -538,7 +567,7 @@ simd_dispatch! {
             voxels.add_chunk::<true>(
                 [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
                 &[],
-                slots,
+                Some(slots),
             );
         }
         VoxelDown {
@@ -587,7 +616,7 @@ fn depth_voxels(
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
     let bounds = scan.point_bounds();
-    let Some(ScanBounds { lo, hi, kept: seen, first }) = bounds else {
+    let Some(ScanBounds { lo, hi, kept: seen }) = bounds else {
         return Ok(DepthVoxels {
             points: Vec::new(),
             voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
@@ -601,7 +630,7 @@ fn depth_voxels(
             "back-projects to non-finite points (depth too large for the ray slopes)",
         ));
     }
-    let mut voxels = Voxels::new(grid_for(lo, hi, voxel)?, seen, first);
+    let mut voxels = Voxels::new(grid_for(lo, hi, voxel)?, seen);
     let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
     let mut valid = vec![0u8; ncols];
@@ -620,7 +649,7 @@ fn depth_voxels(
             voxels.add_chunk::<false>(
                 [&x_row[start..end], &y_row[start..end], &z_row[start..end]],
                 &valid[start..end],
-                &mut slots[start..end],
+                map.is_some().then_some(&mut slots[start..end]),
             );
         }
         if let Some(map) = map.as_mut() {
