@@ -64,10 +64,46 @@ pub fn prism_crop(
     let edges = edge_lines(polygon, opts.margin)?;
     crate::check_finite(points, "points")?;
     let candidates = height_band_candidates(points, &frame, opts);
-    Ok(candidates
-        .into_iter()
-        .filter(|&i| inside(&frame, &edges, &points[i as usize], opts))
-        .collect())
+    Ok(inside_prism(points, &candidates, &frame, &edges, opts))
+}
+
+simd_dispatch! {
+    /// The `candidates` inside the prism, decided in f64: eight points at a
+    /// time, each against every edge (no early exit), so the loops vectorise.
+    fn inside_prism(
+        points: &[Point3],
+        candidates: &[u32],
+        frame: &PlaneFrame,
+        edges: &[[f64; 3]],
+        opts: &PrismOptions,
+    ) -> Vec<u32> {
+        const W: usize = 8;
+        let mut out = Vec::with_capacity(candidates.len());
+        for chunk in candidates.chunks(W) {
+            let (mut x, mut y, mut ok) = ([0f64; W], [0f64; W], [false; W]);
+            for (k, &i) in chunk.iter().enumerate() {
+                let p = &points[i as usize];
+                let h = frame.height(p);
+                let z = f64::from(p[2]);
+                let floor = opts.min_height.max(opts.noise_floor_per_m2 * z * z);
+                ok[k] = h >= floor && h <= opts.max_height;
+                [x[k], y[k]] = frame.to_2d(p);
+            }
+            let mut depth = [f64::INFINITY; W];
+            for e in edges {
+                for k in 0..W {
+                    let d = e[0] * x[k] + e[1] * y[k] + e[2];
+                    depth[k] = if d < depth[k] { d } else { depth[k] };
+                }
+            }
+            for (k, &i) in chunk.iter().enumerate() {
+                if ok[k] && depth[k] >= 0.0 {
+                    out.push(i);
+                }
+            }
+        }
+        out
+    }
 }
 
 simd_dispatch! {
@@ -164,7 +200,7 @@ fn edge_lines(polygon: &[[f64; 2]], margin: f64) -> Result<Vec<[f64; 3]>> {
     Ok(lines)
 }
 
-#[inline]
+#[cfg(test)]
 fn inside(frame: &PlaneFrame, edges: &[[f64; 3]], p: &Point3, opts: &PrismOptions) -> bool {
     let h = frame.height(p);
     let z = f64::from(p[2]);
@@ -179,6 +215,48 @@ fn inside(frame: &PlaneFrame, edges: &[[f64; 3]], p: &Point3, opts: &PrismOption
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The two-stage crop (f32 band, then eight points at a time in f64)
+    /// keeps exactly the points the plain f64 test keeps, margins and noise
+    /// floor included, points near every limit included.
+    #[test]
+    fn matches_the_plain_f64_test() {
+        let plane = [0.1, -0.2, -0.97, 0.8];
+        let f = plane_frame(&plane).unwrap();
+        let cloud = crate::test_cloud(6000, 5, 1.0);
+        let pts: Vec<Point3> = cloud
+            .iter()
+            .map(|p| [p[0] - 0.5, p[1] - 0.5, p[2] * 0.6 + 0.5])
+            .collect();
+        let ring: Vec<[f64; 2]> = (0..9)
+            .map(|k| {
+                let (s, c) = (k as f64 * std::f64::consts::TAU / 9.0).sin_cos();
+                [0.3 * c + 0.05, 0.25 * s]
+            })
+            .collect();
+        let hull = crate::hull::convex_hull_2d(&ring).unwrap();
+        let poly: Vec<[f64; 2]> = hull.iter().map(|&i| ring[i]).collect();
+        for opts in [
+            PrismOptions::band(0.01, 0.2),
+            PrismOptions::band(-0.05, 0.05),
+            PrismOptions {
+                margin: 0.02,
+                noise_floor_per_m2: 0.05,
+                ..PrismOptions::band(0.0, 0.3)
+            },
+        ] {
+            let edges = edge_lines(&poly, opts.margin).unwrap();
+            let want: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| inside(&f, &edges, &pts[i as usize], &opts))
+                .collect();
+            assert!(!want.is_empty());
+            assert_eq!(
+                prism_crop(&pts, &plane, &poly, &opts).unwrap(),
+                want,
+                "{opts:?}"
+            );
+        }
+    }
 
     #[test]
     fn keeps_points_above_inside() {
