@@ -1,4 +1,4 @@
-//! Density and distance clustering on a [`RadiusGrid`].
+//! Density and distance clustering on uniform grids.
 //!
 //! - [`dbscan`]: Ester et al. 1996 with Open3D's `cluster_dbscan` semantics:
 //!   a point is core when at least `min_points` points (itself included) lie
@@ -9,16 +9,26 @@
 //!   graph (PCL `EuclideanClusterExtraction`), keeping clusters whose size is
 //!   within `[min_size, max_size]`; the rest become -1.
 //!
-//! Complexity: O(N log N) grid build + O(N k) neighbour work (k = mean
-//! neighbours within eps), O(N) memory — no neighbour lists are stored.
-//! Core points are found in parallel, counting each point's neighbours only
-//! up to `min_points`. Expansion is a serial breadth-first search over
-//! per-cell lists of the points not yet in a cluster: a point leaves its
-//! list when it is labelled, so each cell is scanned only while it still
-//! holds unlabelled points and the search costs about O(27 N) once a region
-//! is consumed, instead of O(N k). The labels depend only on the data (the
-//! cluster of a point is decided by the rules above, not by the search
-//! order), so they do not depend on the thread count.
+//! Two algorithms, the same labels:
+//! - `CellGrid` (the usual case): cells of side just under `eps / sqrt(3)`
+//!   on a dense grid, so a cell's points are all neighbours and DBSCAN
+//!   becomes work per cell — dense cells are core without a distance, core
+//!   cells are joined by union-find at the first close pair (Gunawan 2013;
+//!   de Berg, Gunawan & Roeloffzen 2017). O(N + C) for C dense cells,
+//!   bounded by a multiple of N.
+//! - When the cloud's box needs too many dense cells (a sparse cloud with a
+//!   large extent): a [`RadiusGrid`] of side `eps`. O(N log N) grid build +
+//!   O(N k) neighbour work (k = mean neighbours within eps), O(N) memory —
+//!   no neighbour lists are stored. Core points are found in parallel,
+//!   counting each point's neighbours only up to `min_points`. Expansion is
+//!   a serial breadth-first search over per-cell lists of the points not
+//!   yet in a cluster: a point leaves its list when it is labelled, so each
+//!   cell is scanned only while it still holds unlabelled points.
+//!
+//! The labels depend only on the data (the cluster of a point is decided by
+//! the rules above, not by the search order), so they do not depend on the
+//! algorithm or the thread count (tested against each other and against a
+//! brute-force Open3D loop).
 
 use crate::grid::{Band, RadiusGrid};
 use crate::{PgError, Point3, Result};

@@ -8,12 +8,15 @@
 //! strictly convex), and returns the polygon counter-clockwise in (u, v).
 //!
 //! Before sorting, the Akl–Toussaint heuristic (1978) discards every point
-//! strictly inside the octagon of the extreme points in eight directions:
-//! such points cannot be hull vertices, and for a table seen by a camera
-//! (a convex region with a near-polygonal outline) that is all but a thin
-//! band along the boundary, so the sort sees a few percent of the points.
+//! strictly inside a polygon of extreme points (such points cannot be hull
+//! vertices), twice: the octagon of the extremes in eight directions, then
+//! the 32-gon of the extremes of what is left. For a table seen by a camera
+//! (a convex region with a near-polygonal outline) the first leaves a band
+//! along the boundary and the second a few hundred points, so the sort sees
+//! well under 1 % of the cloud. The filters run on coordinate columns in
+//! loops that vectorise (AVX-512 or AVX2, chosen at run time).
 //!
-//! Complexity: O(N) for the filter, O(M log M) for the sort of the M
+//! Complexity: O(N) for the filters, O(M log M) for the sort of the M
 //! survivors (M = N in the worst case, a cloud on a circle), O(M) chain.
 
 use crate::linalg::plane_basis;

@@ -26,7 +26,10 @@
 //! large box top is not taken for the table. The normal is oriented toward
 //! the viewpoint (the camera centre by default): `n . viewpoint + d > 0`.
 //! Residuals are evaluated in f32 (a relative error of 1e-7, far below any
-//! threshold), with eight independent partial sums so the loop vectorises.
+//! threshold), in lanes of partial sums with a fixed order; scoring and the
+//! inlier passes have AVX2 kernels (chosen at run time) that do the same
+//! arithmetic in the same order as the scalar loops, so the results are
+//! identical on any x86-64 (tested).
 //!
 //! Complexity: O(I N) for I hypotheses scored (a handful with early stop on
 //! a table-dominated frame; bad ones stop after a fraction of N), O(N) per

@@ -1,22 +1,26 @@
 //! Run-time choice of SIMD builds for hot loops.
 //!
-//! [`simd_dispatch!`] compiles a function body twice: with AVX2 and FMA, used
-//! when the CPU has them, and for the baseline target. The wheel stays
-//! portable while the loops inlined into the body vectorise 4 f64 lanes wide.
-//! The feature check is a cached atomic load, so the dispatch costs a few
-//! nanoseconds per call.
+//! [`simd_dispatch!`] compiles a function body three times: with AVX-512
+//! (F, VL, DQ, BW), with AVX2 and FMA, and for the baseline target, and calls
+//! the best the CPU has. The wheel stays portable while the loops inlined
+//! into the body vectorise 8 or 4 f64 lanes wide. The feature checks are
+//! cached atomic loads, so the dispatch costs a few nanoseconds per call.
 
-/// Defines `fn $name`, whose body is compiled twice: with AVX2 and FMA,
-/// called when the CPU has them (chosen at run time), and for the baseline
-/// target. The wheel stays portable while the body's loops (inlined into it)
-/// vectorise 4 f64 lanes wide. Rust never contracts floats into FMAs without
-/// fast-math, so both builds give bit-identical results.
+/// Defines `fn $name`, whose body is compiled for AVX-512, for AVX2 + FMA
+/// and for the baseline target, the build chosen at run time (see the module
+/// doc). Rust never contracts floats into FMAs without fast-math, and the
+/// bodies keep their lane order fixed, so every build gives bit-identical
+/// results.
 macro_rules! simd_dispatch {
     ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$meta])*
         fn $name($($arg: $ty),*) -> $ret {
             #[inline(always)]
             fn body($($arg: $ty),*) -> $ret $body
+            #[cfg(test)]
+            if $crate::simd::FORCE_BASELINE.load(std::sync::atomic::Ordering::Relaxed) {
+                return body($($arg),*);
+            }
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
@@ -45,4 +49,61 @@ macro_rules! simd_dispatch {
             body($($arg),*)
         }
     };
+}
+
+/// Tests set this to run the baseline build of every [`simd_dispatch!`]
+/// function, to check that all builds agree bit for bit.
+#[cfg(test)]
+pub(crate) static FORCE_BASELINE: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+#[cfg(test)]
+mod tests {
+    use super::FORCE_BASELINE;
+    use crate::depth::{depth_to_points, DepthImage, DepthOptions, Intrinsics};
+    use std::sync::atomic::Ordering;
+
+    /// Every dispatched kernel gives the same bits in its vectorised build
+    /// (the one this CPU picks) and in the baseline build.
+    #[test]
+    fn all_builds_agree() {
+        let cloud = crate::test_cloud(20_000, 3, 0.5);
+        let (w, h) = (64u32, 48u32);
+        let depth: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if i % 17 == 0 {
+                    0
+                } else {
+                    400 + ((i * 7919) % 900) as u16
+                }
+            })
+            .collect();
+        let intr = Intrinsics::new(w, h, 40.0, 41.0, 31.5, 23.5).unwrap();
+        let opts = DepthOptions {
+            max_depth_m: 1.2,
+            ..Default::default()
+        };
+        let plane = [0.05, -0.1, -0.99, 0.45];
+        let run = || {
+            let down = crate::voxel::voxel_down_sample(&cloud, 0.01).unwrap();
+            let img =
+                crate::voxel::depth_to_voxels(DepthImage::U16(&depth), &intr, &opts, 0.004, true)
+                    .unwrap();
+            let pts = depth_to_points(DepthImage::U16(&depth), &intr, &opts).unwrap();
+            let hull = crate::hull::plane_hull(&cloud, None, &plane).unwrap();
+            let prism = crate::prism::prism_crop(
+                &cloud,
+                &plane,
+                &hull.polygon,
+                &crate::prism::PrismOptions::band(-0.1, 0.2),
+            )
+            .unwrap();
+            (down, img, pts, hull, prism)
+        };
+        let fast = run();
+        FORCE_BASELINE.store(true, Ordering::Relaxed);
+        let baseline = run();
+        FORCE_BASELINE.store(false, Ordering::Relaxed);
+        assert!(fast == baseline, "a SIMD build differs from the baseline");
+    }
 }

@@ -26,7 +26,7 @@
 //!   depth image mostly share a voxel), find each run's slot (super-cells
 //!   of 4 x 4 x 4 voxels, answered from a small cache in L1, each with a
 //!   dense block of 64 slots), and add each run's sum — a difference of a
-//!   running prefix sum — to its voxel ([`Voxels`]).
+//!   running prefix sum — to its voxel (`Voxels`).
 //!
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
@@ -68,7 +68,7 @@ impl KeyLanes {
     }
 }
 
-/// Cell `cell` on `axis`'s share of `line | local << 8`.
+/// Cell `cell` on `axis`'s share of `line | local << LOCAL_AT`.
 ///
 /// The cache line is spatial, not hashed: [`LINE_BITS`] bits of the
 /// super-cell's x, y and z, so the 1024 lines tile a 256 x 16 x 16 voxel

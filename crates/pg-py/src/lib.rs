@@ -50,6 +50,9 @@ fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
     })
 }
 
+/// Clouds smaller than this are segmented on the calling thread.
+const PLANE_PARALLEL_MIN_POINTS: usize = 250_000;
+
 /// Upper bound for `set_num_threads`: beyond this it is a typo, not a machine.
 const MAX_THREADS: i64 = 1024;
 
@@ -403,7 +406,14 @@ fn segment_plane<'py>(
             .transpose()?
             .unwrap_or([0.0; 3]),
     };
-    let fit = run(py, || pg_core::plane::segment_plane(pts, &opts))?;
+    // A batch of hypotheses scores a few tens of microseconds of work on a
+    // frame's ~60k voxels, less than handing it to the pool costs: small
+    // clouds stay on the calling thread (the result is the same either way).
+    let fit = if pts.len() < PLANE_PARALLEL_MIN_POINTS {
+        run_serial(py, || pg_core::plane::segment_plane(pts, &opts))?
+    } else {
+        run(py, || pg_core::plane::segment_plane(pts, &opts))?
+    };
     Ok((
         PyArray1::from_vec(py, fit.plane.to_vec()),
         PyArray1::from_vec(py, fit.inliers),
