@@ -56,6 +56,8 @@ struct KeyLanes {
     keys: Box<[u64; CHUNK]>,
     close: Box<[u32; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
+    /// The coordinates in f64 (converted once, for the prefix sums).
+    wide: Box<[[f64; 3]; CHUNK]>,
 }
 
 impl KeyLanes {
@@ -64,6 +66,7 @@ impl KeyLanes {
             keys: Box::new([0; CHUNK]),
             close: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
+            wide: Box::new([[0.0; 3]; CHUNK]),
         }
     }
 }
@@ -160,21 +163,23 @@ impl Grid {
             keys,
             close,
             line_local,
+            wide,
         } = lanes;
-        keys[..len].fill(0);
-        close[..len].fill(0);
-        line_local[..len].fill(0);
-        for axis in 0..3 {
-            let (o, inv, shift) = (self.origin[axis], self.inv_voxel, shifts[axis]);
-            let col = &cols[axis][..len];
-            let outs = keys[..len]
-                .iter_mut()
-                .zip(&mut close[..len])
-                .zip(&mut line_local[..len]);
-            for (((key, near), ll), &c) in outs.zip(col) {
-                // q >= 0.5 for a point of the cloud (the origin is half a voxel
-                // below its minimum), so truncation is the floor.
-                let q = (f64::from(c) - o) * inv;
+        // One pass over the points, all three axes at once: each output is
+        // written once (no read-modify-write per axis).
+        let [xs, ys, zs] = cols.map(|c| &c[..len]);
+        let outs = keys[..len]
+            .iter_mut()
+            .zip(&mut close[..len])
+            .zip(&mut line_local[..len])
+            .zip(&mut wide[..len]);
+        for (((((key, near), ll), w), &x), (&y, &z)) in outs.zip(xs).zip(ys.iter().zip(zs)) {
+            let (mut k, mut c, mut l) = (0u64, 0u32, 0u32);
+            *w = [f64::from(x), f64::from(y), f64::from(z)];
+            for (axis, &v) in w.iter().enumerate() {
+                // q >= 0.5 for a point of the cloud (the origin is half a
+                // voxel below its minimum), so truncation is the floor.
+                let q = (v - self.origin[axis]) * self.inv_voxel;
                 // Clamped by selects (a NaN fails both), so the conversion
                 // below is in range: a valid point's q already is.
                 let q = if q > 0.0 { q } else { 0.0 };
@@ -188,10 +193,11 @@ impl Grid {
                 // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
                 let cell: i32 = unsafe { q.to_int_unchecked() };
                 let frac = q - f64::from(cell);
-                *near |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
-                *key |= u64::from(cell as u32) << shift;
-                *ll |= line_local_of(cell as u32, axis);
+                c |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
+                k |= u64::from(cell as u32) << shifts[axis];
+                l |= line_local_of(cell as u32, axis);
             }
+            (*key, *near, *ll) = (k, c, l);
         }
     }
 
@@ -423,6 +429,8 @@ impl Voxels {
         let (mut last, mut prefix) = (self.last_key, self.prefix);
         let heads = &mut self.heads;
         let mut n = 0;
+        // Indexed: `valid` is empty when ALL_VALID, so it cannot be zipped.
+        #[allow(clippy::needless_range_loop)]
         for j in 0..len {
             let is_valid = ALL_VALID || valid[j] != 0;
             let key = self.lanes.keys[j];
@@ -433,9 +441,10 @@ impl Voxels {
             };
             n += usize::from(is_valid & (key != last));
             last = if is_valid { key } else { last };
-            prefix[0] += f64::from(xs[j]);
-            prefix[1] += f64::from(ys[j]);
-            prefix[2] += f64::from(zs[j]);
+            let w = self.lanes.wide[j];
+            prefix[0] += w[0];
+            prefix[1] += w[1];
+            prefix[2] += w[2];
             prefix[3] += if is_valid { 1.0 } else { 0.0 };
         }
         // (2) A slot per run, without data-dependent branches but the
