@@ -4,7 +4,8 @@ arrival of the frame that completes the dwell to the GRASP frame being written t
 the (simulated, pty) glove port.
 
 Run: ``.venv/bin/python benches/loop_latency.py [--scenes 3] [--frames 120]``.
-Targets (issue 5): latency < 10 ms; loop >= 30 fps on this 2-core machine.
+Targets (issue 5): latency < 10 ms; loop >= 30 fps on this 2-core machine. Also
+prints the CPU time of an intent update (a small share of a 33 ms frame).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 import pointgrasp
@@ -20,6 +22,20 @@ from pointgrasp.pipeline import Pipeline
 from pointgrasp.run import _open_glove, run_loop
 from pointgrasp.sources import open_source
 from pointgrasp.synth import DatasetSpec, generate_dataset
+
+
+class TimedIntent(IntentDetector):
+    """The intent detector, recording the CPU time of each update."""
+
+    def __init__(self, config: IntentConfig) -> None:
+        super().__init__(config)
+        self.update_ms: list[float] = []
+
+    def update(self, result, t_s, gravity=None):  # type: ignore[no-untyped-def]
+        t0 = time.thread_time()
+        events = super().update(result, t_s, gravity)
+        self.update_ms.append((time.thread_time() - t0) * 1e3)
+        return events
 
 
 def main() -> int:
@@ -34,7 +50,7 @@ def main() -> int:
     from rich.console import Console
 
     console = Console(stderr=True)
-    latencies, fps, grasps = [], [], 0
+    latencies, fps, grasps, update_ms = [], [], 0, []
     with tempfile.TemporaryDirectory() as tmp:
         spec = DatasetSpec(
             scenes=args.scenes,
@@ -46,15 +62,19 @@ def main() -> int:
         )
         generate_dataset(Path(tmp), spec)
         for scene in sorted(p for p in Path(tmp).iterdir() if (p / "depth").is_dir()):
+            intent = TimedIntent(IntentConfig())
             with open_source(str(scene)) as source, _open_glove("sim", console) as glove:
-                stats = run_loop(
-                    source, glove, pipeline=Pipeline(), intent=IntentDetector(IntentConfig())
-                )
+                stats = run_loop(source, glove, pipeline=Pipeline(), intent=intent)
+            update_ms += intent.update_ms
             latencies += stats.grasp_latency_ms
             fps.append(stats.fps)
             grasps += stats.grasps
     print(f"848x480, {args.threads} threads, {args.scenes} approach sequences, {grasps} grasps")
     print(f"loop fps (processing, median over sequences): {statistics.median(fps):.1f}")
+    print(
+        f"intent update (CPU time, {len(update_ms)} frames): median "
+        f"{statistics.median(update_ms):.3f} ms, max {max(update_ms):.3f} ms"
+    )
     if latencies:
         print(
             f"dwell-completing frame -> GRASP written: median {statistics.median(latencies):.2f} ms, max {max(latencies):.2f} ms"

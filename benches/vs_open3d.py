@@ -103,10 +103,9 @@ def pointgrasp_chain(frame: sf.Frame, seed: int) -> tuple[Timings, int]:
     clock.lap("crop")
     labels = g.dbscan(objects, EPS_M, MIN_POINTS)
     clock.lap("dbscan")
-    for k in range(labels.max() + 1):
-        cluster = objects[labels == k]
-        g.plane_aligned_box(cluster, plane)
-        g.pca_box(cluster)
+    # Both boxes of every cluster, one call each (Open3D has no batched OBB).
+    g.plane_aligned_boxes(objects, labels, plane)
+    g.pca_boxes(objects, labels)
     clock.lap("boxes")
     return clock.total(), int(labels.max() + 1)
 

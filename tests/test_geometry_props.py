@@ -147,6 +147,36 @@ def test_rigid_motion_moves_boxes(seed, q, t):
     np.testing.assert_allclose(c2, rot @ c + t, rtol=0, atol=2e-5)
 
 
+@PROPS
+@given(seed=seeds, trim=st.sampled_from([0.0, 0.05]))
+def test_cluster_boxes_are_the_per_cluster_boxes(seed, trim):
+    points = blobs(seed)
+    labels = g.dbscan(points, 0.02, 8)
+    plane = np.array([0.0, 0.0, -1.0, 0.53])
+    batched = (g.pca_boxes(points, labels), g.plane_aligned_boxes(points, labels, plane, trim=trim))
+    assert all(len(part) == labels.max() + 1 for boxes in batched for part in boxes)
+    for k in range(labels.max() + 1):
+        cluster = points[labels == k]
+        singles = (g.pca_box(cluster), g.plane_aligned_box(cluster, plane, trim=trim))
+        for boxes, single in zip(batched, singles):
+            for part, want in zip(boxes, single):
+                np.testing.assert_array_equal(part[k], want)
+
+
+def test_cluster_boxes_mark_clusters_without_a_box():
+    points = blobs(1)
+    labels = np.full(len(points), -1, np.int32)
+    labels[:60] = 0
+    labels[60] = 2  # one point: no PCA axes (label 1 has none at all)
+    centers, extents, rotations = g.pca_boxes(points, labels)
+    assert centers.shape == extents.shape == (3, 3) and rotations.shape == (3, 3, 3)
+    assert np.isfinite(centers[0]).all() and np.isfinite(rotations[0]).all()
+    assert np.isnan(centers[1:]).all() and np.isnan(extents[1:]).all()
+    assert np.isnan(rotations[1:]).all()
+    empty = g.pca_boxes(points, np.full(len(points), -1, np.int32))
+    assert [part.shape for part in empty] == [(0, 3), (0, 3), (0, 3, 3)]
+
+
 # --- point order --------------------------------------------------------------------
 
 

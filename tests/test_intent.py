@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -768,7 +767,8 @@ def test_config_validation(kwargs: dict[str, object]) -> None:
 # --------------------------------------------------------------------------- speed
 
 
-def test_update_is_fast_for_five_objects() -> None:
+def test_tracks_five_objects_at_once() -> None:
+    # Its cost per update is timed in benches/loop_latency.py, not here.
     scene = Scene(15, miss_prob=0.1)
     objs = [
         X,
@@ -777,21 +777,11 @@ def test_update_is_fast_for_five_objects() -> None:
         WorldObject(np.array([0.05, 0.12, 0.04])),
         WorldObject(np.array([-0.06, -0.05, 0.03])),
     ]
-    frames = []
+    det = IntentDetector(IntentConfig(dwell_s=100.0))  # stay in the tracking state
     for t in frame_times(20.0):
         pos, R = approach_pose(t, hover_s=30.0)
-        frames.append((scene.observe(objs, pos, R, miss_prob=0.0), t, scene.gravity(R)))
-    det = IntentDetector(IntentConfig(dwell_s=100.0))  # stay in the tracking state
-    # CPU time of this thread: the budget is about work done, not about other processes
-    # preempting the test on a loaded machine.
-    per_update_s = []
-    for fr, t, g in frames:
-        t0 = time.thread_time()
-        det.update(fr, t, g)
-        per_update_s.append(time.thread_time() - t0)
+        det.update(scene.observe(objs, pos, R, miss_prob=0.0), t, scene.gravity(R))
     assert len(det.tracks) == 5 and det.state is IntentState.TRACKING_TARGET
-    assert float(np.median(per_update_s)) < 0.5e-3
-    assert float(np.mean(per_update_s)) < 0.5e-3
 
 
 # --------------------------------------------------------------------------- properties

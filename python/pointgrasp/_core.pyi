@@ -29,7 +29,9 @@ __all__ = [
     "nearest_neighbour",
     "pca",
     "pca_box",
+    "pca_boxes",
     "plane_aligned_box",
+    "plane_aligned_boxes",
     "plane_coordinates",
     "plane_hull",
     "pointnet_indices",
@@ -124,6 +126,10 @@ def pca(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
 def pca_box(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
 def plane_aligned_box(
     points: _F32 | _F64, plane: _Vec, *, trim: float = 0.0
+) -> tuple[_F64, _F64, _F64]: ...
+def pca_boxes(points: _F32 | _F64, labels: _I32) -> tuple[_F64, _F64, _F64]: ...
+def plane_aligned_boxes(
+    points: _F32 | _F64, labels: _I32, plane: _Vec, *, trim: float = 0.0
 ) -> tuple[_F64, _F64, _F64]: ...
 def fit_primitives(
     points: _F32 | _F64,

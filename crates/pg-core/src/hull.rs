@@ -113,24 +113,38 @@ fn directions() -> [[f64; 2]; DIRECTIONS] {
     })
 }
 
-simd_dispatch! {
-    /// For each direction, the first point with the largest dot product
-    /// (`usize::MAX` for no points). All directions are tested per point at
-    /// once, so the loop over them vectorises.
-    fn extremes(pts: Columns<'_>, dirs: &[[f64; 2]; DIRECTIONS]) -> [usize; DIRECTIONS] {
-        let dx: [f64; DIRECTIONS] = std::array::from_fn(|k| dirs[k][0]);
-        let dy: [f64; DIRECTIONS] = std::array::from_fn(|k| dirs[k][1]);
-        let mut best = [usize::MAX; DIRECTIONS];
-        let mut best_dot = [f64::NEG_INFINITY; DIRECTIONS];
-        for (i, (&x, &y)) in pts.u.iter().zip(pts.v).enumerate() {
-            for k in 0..DIRECTIONS {
-                let dot = dx[k] * x + dy[k] * y;
-                let better = dot > best_dot[k];
-                best_dot[k] = if better { dot } else { best_dot[k] };
-                best[k] = if better { i } else { best[k] };
-            }
+/// For each direction, the first point with the largest dot product
+/// (`usize::MAX` for no points). All directions are tested per point at
+/// once, so the loop over them vectorises.
+#[inline(always)]
+fn extremes_in<const D: usize>(pts: Columns<'_>, dirs: &[[f64; 2]; D]) -> [usize; D] {
+    let dx: [f64; D] = std::array::from_fn(|k| dirs[k][0]);
+    let dy: [f64; D] = std::array::from_fn(|k| dirs[k][1]);
+    let mut best = [usize::MAX; D];
+    let mut best_dot = [f64::NEG_INFINITY; D];
+    for (i, (&x, &y)) in pts.u.iter().zip(pts.v).enumerate() {
+        for k in 0..D {
+            let dot = dx[k] * x + dy[k] * y;
+            let better = dot > best_dot[k];
+            best_dot[k] = if better { dot } else { best_dot[k] };
+            best[k] = if better { i } else { best[k] };
         }
-        best
+    }
+    best
+}
+
+simd_dispatch! {
+    /// [`extremes_in`] in the filter polygon's [`DIRECTIONS`].
+    fn extremes(pts: Columns<'_>, dirs: &[[f64; 2]; DIRECTIONS]) -> [usize; DIRECTIONS] {
+        extremes_in(pts, dirs)
+    }
+}
+
+simd_dispatch! {
+    /// [`extremes_in`] in the octagon's eight directions (a quarter of the
+    /// work of all [`DIRECTIONS`], of which only these are used).
+    fn octagon_extremes(pts: Columns<'_>, dirs: &[[f64; 2]; 8]) -> [usize; 8] {
+        extremes_in(pts, dirs)
     }
 }
 
@@ -259,11 +273,8 @@ fn akl_toussaint(pts: Columns<'_>) -> Vec<usize> {
     let step = if n >= 4096 { 8 } else { 1 };
     let (su, sv) = gather(pts, (0..n).step_by(step));
     let sample = Columns { u: &su, v: &sv };
-    let sample_extremes = extremes(sample, &dirs);
-    let octagon = extreme_polygon(
-        sample,
-        sample_extremes.iter().step_by(DIRECTIONS / 8).copied(),
-    );
+    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
+    let octagon = extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter());
     let coarse = match octagon {
         Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
         None => (0..n).collect(),

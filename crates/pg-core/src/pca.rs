@@ -16,6 +16,10 @@
 //!   set from trimmed quantiles of the points along its axes, so a few
 //!   flying pixels at a silhouette do not widen it.
 //!
+//! - [`cluster_boxes`]: one of these boxes per cluster of a labelled cloud
+//!   (DBSCAN's output), in one call: the clusters are gathered by a counting
+//!   sort, so the batch costs O(N) on top of the boxes.
+//!
 //! Complexity: O(N) for PCA and the PCA box; O(N log N) for the
 //! plane-aligned box (hull), plus O(H) calipers; O(N) more for the trim
 //! (quickselect).
@@ -266,6 +270,128 @@ pub fn trimmed_plane_aligned_box(
     Ok(b)
 }
 
+/// The points of each cluster `0..=max(labels)` of a labelled cloud, label
+/// by label: cluster `k` is `points[offsets[k]..offsets[k + 1]]`, in input
+/// order. Noise (-1) is left out. O(N): a counting sort.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Clusters {
+    pub points: Vec<Point3>,
+    pub offsets: Vec<usize>,
+}
+
+impl Clusters {
+    /// Group `points` by `labels` (one per point; -1 is noise).
+    ///
+    /// # Errors
+    /// [`PgError::Shape`] when the lengths differ; [`PgError::InvalidArgument`]
+    /// for a label below -1 or not below the number of points (cluster labels
+    /// are `0..K` with `K <= N`, so such a label is garbage, not a cluster).
+    pub fn gather(points: &[Point3], labels: &[i32]) -> Result<Self> {
+        if labels.len() != points.len() {
+            return Err(PgError::shape(
+                "labels",
+                format!("{} labels (one per point)", points.len()),
+                labels.len(),
+            ));
+        }
+        let mut count = 0usize;
+        for &label in labels {
+            if label < -1 || label as i64 >= points.len() as i64 {
+                return Err(PgError::invalid(
+                    "labels",
+                    format!(
+                        "must be -1 (noise) or a cluster index below the point count {}, got {label}",
+                        points.len()
+                    ),
+                ));
+            }
+            count = count.max((label + 1) as usize);
+        }
+        // offsets[k + 1] counts label k, then the prefix sum turns counts
+        // into starts, and filling advances each start to its end.
+        let mut offsets = vec![0usize; count + 1];
+        for &label in labels.iter().filter(|&&l| l >= 0) {
+            offsets[label as usize + 1] += 1;
+        }
+        for k in 1..=count {
+            offsets[k] += offsets[k - 1];
+        }
+        let mut next = offsets[..count].to_vec();
+        let mut grouped = vec![[0f32; 3]; offsets[count]];
+        for (p, &label) in points.iter().zip(labels) {
+            if label >= 0 {
+                let at = &mut next[label as usize];
+                grouped[*at] = *p;
+                *at += 1;
+            }
+        }
+        Ok(Self {
+            points: grouped,
+            offsets,
+        })
+    }
+
+    /// The number of clusters, `max(labels) + 1` (0 for none).
+    pub fn len(&self) -> usize {
+        self.offsets.len().saturating_sub(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Cluster `k`'s points.
+    pub fn cluster(&self, k: usize) -> &[Point3] {
+        &self.points[self.offsets[k]..self.offsets[k + 1]]
+    }
+}
+
+/// Which box [`cluster_boxes`] fits to each cluster.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BoxFit {
+    /// [`pca_box`].
+    Pca,
+    /// [`trimmed_plane_aligned_box`] on `plane` with `trim`.
+    PlaneAligned { plane: [f64; 4], trim: f64 },
+}
+
+/// One box per cluster `0..=max(labels)` of `points` (noise, -1, ignored):
+/// element `k` is cluster `k`'s box, or the error its own call would give
+/// (an empty label, a degenerate footprint), so one bad cluster does not
+/// hide the others' boxes.
+///
+/// # Errors
+/// As [`Clusters::gather`]; a bad `plane` or `trim` (checked once, before
+/// any cluster).
+pub fn cluster_boxes(
+    points: &[Point3],
+    labels: &[i32],
+    fit: BoxFit,
+) -> Result<Vec<Result<OrientedBox>>> {
+    if let BoxFit::PlaneAligned { plane, trim } = fit {
+        plane_frame(&plane)?;
+        if !(0.0..=0.25).contains(&trim) {
+            return Err(PgError::invalid(
+                "trim",
+                format!("must be in [0, 0.25], got {trim}"),
+            ));
+        }
+    }
+    crate::check_finite(points, "points")?;
+    let clusters = Clusters::gather(points, labels)?;
+    Ok((0..clusters.len())
+        .map(|k| {
+            let pts = clusters.cluster(k);
+            match fit {
+                BoxFit::Pca => pca_box(pts),
+                BoxFit::PlaneAligned { plane, trim } => {
+                    trimmed_plane_aligned_box(pts, &plane, trim)
+                }
+            }
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,6 +430,59 @@ mod tests {
         );
         assert!(trimmed_plane_aligned_box(&pts, &plane, 0.3).is_err());
         assert!(trimmed_plane_aligned_box(&pts, &plane, f64::NAN).is_err());
+    }
+
+    #[test]
+    fn cluster_boxes_equal_the_per_cluster_boxes() {
+        let a = rotated_box_cloud();
+        let b: Vec<Point3> = a.iter().map(|p| [p[0] + 0.5, p[1], p[2]]).collect();
+        // Interleaved, with noise between, and label 2 missing its points.
+        let (mut pts, mut labels) = (Vec::new(), Vec::new());
+        for (p, q) in a.iter().zip(&b) {
+            pts.extend([*q, *p, [9.0, 9.0, 9.0]]);
+            labels.extend([1, 0, -1]);
+        }
+        pts.push([0.0; 3]);
+        labels.push(3);
+        let plane = [0.0, 0.0, -1.0, 1.0];
+        let fits = [BoxFit::Pca, BoxFit::PlaneAligned { plane, trim: 0.02 }];
+        for fit in fits {
+            let boxes = cluster_boxes(&pts, &labels, fit).unwrap();
+            assert_eq!(boxes.len(), 4);
+            let want = |c: &[Point3]| match fit {
+                BoxFit::Pca => pca_box(c),
+                BoxFit::PlaneAligned { plane, trim } => trimmed_plane_aligned_box(c, &plane, trim),
+            };
+            assert_eq!(boxes[0], want(&a));
+            assert_eq!(boxes[1], want(&b));
+            assert!(boxes[2].is_err() && boxes[3].is_err(), "{:?}", &boxes[2..]);
+        }
+    }
+
+    #[test]
+    fn cluster_boxes_reject_bad_labels_and_arguments() {
+        let pts = rotated_box_cloud();
+        let n = pts.len();
+        let plane = [0.0, 0.0, -1.0, 1.0];
+        let ok = vec![0; n];
+        assert!(cluster_boxes(&pts, &ok[1..], BoxFit::Pca).is_err());
+        for bad in [-2, n as i32, i32::MAX] {
+            let mut labels = ok.clone();
+            labels[n / 2] = bad;
+            let err = cluster_boxes(&pts, &labels, BoxFit::Pca).unwrap_err();
+            assert!(err.to_string().contains("labels"), "{err}");
+        }
+        let fit = |plane, trim| BoxFit::PlaneAligned { plane, trim };
+        assert!(cluster_boxes(&pts, &ok, fit([0.0; 4], 0.0)).is_err());
+        assert!(cluster_boxes(&pts, &ok, fit(plane, 0.3)).is_err());
+        let mut nan = pts.clone();
+        nan[3][1] = f32::NAN;
+        assert!(cluster_boxes(&nan, &ok, BoxFit::Pca).is_err());
+        // No clusters at all: all noise, or no points.
+        assert!(cluster_boxes(&pts, &vec![-1; n], BoxFit::Pca)
+            .unwrap()
+            .is_empty());
+        assert!(cluster_boxes(&[], &[], BoxFit::Pca).unwrap().is_empty());
     }
 
     fn rotated_box_cloud() -> Vec<Point3> {

@@ -474,9 +474,12 @@ impl Voxels {
             let entry = self.blocks[block][local];
             let is_new = entry == 0;
             let slot = if is_new { next } else { entry };
-            // The new voxel's entry; otherwise a write to the scratch block.
-            let (target_block, target) = if is_new { (block, local) } else { (0, 0) };
-            self.blocks[target_block][target] = slot;
+            // Written back even when it was there: the store's address is
+            // then known before the load completes, so the next run's
+            // lookup need not wait on it (storing only a new voxel's entry,
+            // at an address chosen by the load, made the CPU serialise the
+            // lookups behind each other's loads).
+            self.blocks[block][local] = slot;
             next += u32::from(is_new);
             head.slot = slot;
         }

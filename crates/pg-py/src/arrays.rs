@@ -161,6 +161,13 @@ pub fn indices(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u32>> {
         .map_err(|_| invalid(name, "expected a 1-D array of non-negative integer indices"))
 }
 
+/// Accept a 1-D int32 label array (DBSCAN's output), borrowed (`as_slice`
+/// then checks that it is contiguous).
+pub fn labels<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArray1<'py, i32>> {
+    obj.extract()
+        .map_err(|_| invalid(name, "expected a 1-D int32 array (DBSCAN labels)"))
+}
+
 pub fn points_out<'py>(py: Python<'py>, pts: Vec<Point3>) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let n = pts.len();
     let flat: Vec<f32> = pts.into_flattened();

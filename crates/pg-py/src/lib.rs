@@ -14,7 +14,7 @@ mod sampling;
 use arrays::{mat3_out, points_out, polygon, rows_out, vector};
 use errors::{invalid, to_py};
 use numpy::{
-    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray2,
     PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
@@ -639,6 +639,84 @@ fn plane_aligned_box<'py>(
     box_out(py, b)
 }
 
+/// `(centers (K, 3), extents (K, 3), rotations (K, 3, 3))` float64 for boxes
+/// `0..K`; the rows of a cluster without a box are NaN.
+type Boxes<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray3<f64>>,
+);
+
+fn boxes_out<'py>(
+    py: Python<'py>,
+    boxes: Vec<pg_core::Result<pg_core::pca::OrientedBox>>,
+) -> PyResult<Boxes<'py>> {
+    let k = boxes.len();
+    let undefined = pg_core::pca::OrientedBox {
+        center: [f64::NAN; 3],
+        extent: [f64::NAN; 3],
+        rotation: [[f64::NAN; 3]; 3],
+    };
+    let boxes: Vec<_> = boxes.into_iter().map(|b| b.unwrap_or(undefined)).collect();
+    let rotations: Vec<f64> = boxes
+        .iter()
+        .flat_map(|b| b.rotation.into_iter().flatten())
+        .collect();
+    Ok((
+        rows_out(py, boxes.iter().map(|b| b.center).collect())?,
+        rows_out(py, boxes.iter().map(|b| b.extent).collect())?,
+        PyArray1::from_vec(py, rotations).reshape([k, 3, 3])?,
+    ))
+}
+
+/// The boxes of a labelled cloud's clusters (the shared body of
+/// [`pca_boxes`] and [`plane_aligned_boxes`]).
+fn boxes_of_clusters<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    labels: &Bound<'py, PyAny>,
+    fit: pg_core::pca::BoxFit,
+) -> PyResult<Boxes<'py>> {
+    let p = arrays::points(points, "points")?;
+    let pts = p.as_slice("points")?;
+    let labels = arrays::labels(labels, "labels")?;
+    let labels = labels
+        .as_slice()
+        .map_err(|_| invalid("labels", "array must be contiguous"))?;
+    let boxes = run_serial(py, || pg_core::pca::cluster_boxes(pts, labels, fit))?;
+    boxes_out(py, boxes)
+}
+
+/// `pca_box` of every cluster `0..=labels.max()` in one call (noise, -1,
+/// ignored): `(centers (K, 3), extents (K, 3), rotations (K, 3, 3))`; a
+/// cluster without a box (no points, all identical) gets NaN rows.
+#[pyfunction]
+fn pca_boxes<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    labels: &Bound<'py, PyAny>,
+) -> PyResult<Boxes<'py>> {
+    boxes_of_clusters(py, points, labels, pg_core::pca::BoxFit::Pca)
+}
+
+/// `plane_aligned_box` of every cluster `0..=labels.max()` in one call
+/// (noise, -1, ignored): `(centers (K, 3), extents (K, 3), rotations (K, 3,
+/// 3))`; a cluster without a box (fewer than three non-collinear footprint
+/// points) gets NaN rows.
+#[pyfunction]
+#[pyo3(signature = (points, labels, plane, *, trim=0.0))]
+fn plane_aligned_boxes<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    labels: &Bound<'py, PyAny>,
+    plane: &Bound<'py, PyAny>,
+    trim: f64,
+) -> PyResult<Boxes<'py>> {
+    let plane = vector::<4>(plane, "plane")?;
+    let fit = pg_core::pca::BoxFit::PlaneAligned { plane, trim };
+    boxes_of_clusters(py, points, labels, fit)
+}
+
 /// Fit every primitive (sphere, upright cylinder, lying cylinder, plane-aligned
 /// box) to an object's points standing on `plane`. Returns one dict per
 /// candidate that could be fitted: `{"shape", "rms", "inlier_fraction", ...}`
@@ -787,9 +865,7 @@ fn recover_objects<'py>(
     let pts = arrays::points(coarse_points, "coarse_points")?;
     let pts = pts.as_slice("coarse_points")?;
     let pixels = arrays::indices(coarse_pixels, "coarse_pixels")?;
-    let labels: PyReadonlyArray1<'py, i32> = labels
-        .extract()
-        .map_err(|_| invalid("labels", "expected a 1-D int32 array (DBSCAN labels)"))?;
+    let labels = arrays::labels(labels, "labels")?;
     let labels = labels
         .as_slice()
         .map_err(|_| invalid("labels", "array must be contiguous"))?;
@@ -943,6 +1019,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(statistical_outlier_removal, m)?)?;
     m.add_function(wrap_pyfunction!(pca, m)?)?;
     m.add_function(wrap_pyfunction!(pca_box, m)?)?;
+    m.add_function(wrap_pyfunction!(pca_boxes, m)?)?;
+    m.add_function(wrap_pyfunction!(plane_aligned_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(plane_aligned_box, m)?)?;
     m.add_function(wrap_pyfunction!(fit_primitives, m)?)?;
     m.add_function(wrap_pyfunction!(points_near, m)?)?;
