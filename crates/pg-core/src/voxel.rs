@@ -282,8 +282,8 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// The state of one down-sampling pass: voxel key -> slot, per-slot sums,
 /// and the voxel of the previous point.
 ///
-/// Slots are numbered from 1. Slot 0 of `sums` and block 0 of `blocks` are
-/// scratch targets: written, never read as data.
+/// Slots are numbered from 1. Slot 0 of `sums` is a scratch target (the
+/// "previous run" of the first points): written, never read as data.
 ///
 /// Voxel key -> slot is two levels: a hash table of super-cells of
 /// 4 x 4 x 4 voxels ([`BlockTable`]), each owning a dense block of 64 slots.
@@ -296,8 +296,8 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// (consecutive pixels mostly share a voxel: a run is about 2.5 points) and
 /// `prefix`, the running sum of every point so far, recorded at each head;
 /// over the runs, a slot per run, with no data-dependent branch but the
-/// cache miss (the slot of a new voxel and the block entry written for it
-/// are selects); and over the runs again, each finished run adds `prefix`
+/// cache miss (the slot of a new voxel is a select, and the block entry is
+/// written back either way); and over the runs again, each finished run adds `prefix`
 /// at its end minus `prefix` at its start to its voxel. So the lookup is
 /// paid per run, not per point, and no loop waits on store-to-load
 /// forwarding of a per-point sum or mispredicts a branch per run.
@@ -344,11 +344,7 @@ impl Voxels {
     fn new(grid: Grid, max_points: usize) -> Self {
         Self {
             supers: BlockTable::with_capacity(max_points / 64 + 16),
-            blocks: {
-                let mut blocks = Vec::with_capacity(max_points / 64 + 16);
-                blocks.push([0; 64]);
-                blocks
-            },
+            blocks: Vec::with_capacity(max_points / 64 + 16),
             cache: Box::new([(0, 0); SUPER_CACHE]),
             grid,
             sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
@@ -511,7 +507,10 @@ impl Voxels {
         self.next_slot = next;
     }
 
-    /// The centroids, in slot order.
+    /// The centroids, in slot order. Inlined into the caller's SIMD build,
+    /// where each voxel's three divisions are one 4-lane division (the same
+    /// quotients as three scalar ones: Open3D's `sum / count`).
+    #[inline(always)]
     fn finish(mut self) -> Vec<Point3> {
         // The last run is still open.
         if let Some(total) = self.sums.get_mut(self.prev_slot as usize) {
@@ -522,11 +521,8 @@ impl Voxels {
         self.sums[1..self.next_slot as usize]
             .iter()
             .map(|s| {
-                [
-                    (s[0] / s[3]) as f32,
-                    (s[1] / s[3]) as f32,
-                    (s[2] / s[3]) as f32,
-                ]
+                let q: [f64; 4] = std::array::from_fn(|k| s[k] / s[3]);
+                [q[0] as f32, q[1] as f32, q[2] as f32]
             })
             .collect()
     }
