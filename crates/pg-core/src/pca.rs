@@ -229,6 +229,18 @@ pub(crate) fn quantile_linear(v: &mut [f64], q: f64) -> f64 {
     a + frac * (b - a)
 }
 
+/// The footprint trim of [`trimmed_plane_aligned_box`] must be in `[0, 0.25]`.
+fn check_trim(trim: f64) -> Result<()> {
+    if (0.0..=0.25).contains(&trim) {
+        Ok(())
+    } else {
+        Err(PgError::invalid(
+            "trim",
+            format!("must be in [0, 0.25], got {trim}"),
+        ))
+    }
+}
+
 /// [`plane_aligned_box`] with a footprint robust to stray points: along each
 /// footprint axis the side is `(hi - lo) / (1 - 2 trim)` for the `trim` and
 /// `1 - trim` quantiles `lo`, `hi` of the points (unbiased for a uniformly
@@ -243,12 +255,7 @@ pub fn trimmed_plane_aligned_box(
     plane: &[f64; 4],
     trim: f64,
 ) -> Result<OrientedBox> {
-    if !(0.0..=0.25).contains(&trim) {
-        return Err(PgError::invalid(
-            "trim",
-            format!("must be in [0, 0.25], got {trim}"),
-        ));
-    }
+    check_trim(trim)?;
     let mut b = plane_aligned_box(points, plane)?;
     if trim == 0.0 {
         return Ok(b);
@@ -370,12 +377,7 @@ pub fn cluster_boxes(
 ) -> Result<Vec<Result<OrientedBox>>> {
     if let BoxFit::PlaneAligned { plane, trim } = fit {
         plane_frame(&plane)?;
-        if !(0.0..=0.25).contains(&trim) {
-            return Err(PgError::invalid(
-                "trim",
-                format!("must be in [0, 0.25], got {trim}"),
-            ));
-        }
+        check_trim(trim)?;
     }
     crate::check_finite(points, "points")?;
     let clusters = Clusters::gather(points, labels)?;

@@ -297,8 +297,8 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// `prefix`, the running sum of every point so far, recorded at each head;
 /// over the runs, a slot per run, with no data-dependent branch but the
 /// cache miss (the slot of a new voxel is a select, and the block entry is
-/// written back either way); and over the runs again, each finished run adds `prefix`
-/// at its end minus `prefix` at its start to its voxel. So the lookup is
+/// written back either way); and over the runs again, each finished run
+/// adds `prefix` at its end minus `prefix` at its start to its voxel. So the lookup is
 /// paid per run, not per point, and no loop waits on store-to-load
 /// forwarding of a per-point sum or mispredicts a branch per run.
 struct Voxels {

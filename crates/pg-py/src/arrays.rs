@@ -161,10 +161,22 @@ pub fn indices(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u32>> {
         .map_err(|_| invalid(name, "expected a 1-D array of non-negative integer indices"))
 }
 
-/// Accept a 1-D int32 label array (DBSCAN's output), borrowed (`as_slice`
-/// then checks that it is contiguous).
-pub fn labels<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArray1<'py, i32>> {
+/// A borrowed 1-D int32 label array (DBSCAN's output).
+pub struct Labels<'py>(PyReadonlyArray1<'py, i32>);
+
+impl Labels<'_> {
+    pub fn as_slice(&self, name: &str) -> PyResult<&[i32]> {
+        self.0
+            .as_slice()
+            .map_err(|_| invalid(name, "array must be contiguous"))
+    }
+}
+
+/// Accept a 1-D int32 label array, borrowed (`as_slice` then checks that it
+/// is contiguous).
+pub fn labels<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Labels<'py>> {
     obj.extract()
+        .map(Labels)
         .map_err(|_| invalid(name, "expected a 1-D int32 array (DBSCAN labels)"))
 }
 

@@ -680,9 +680,7 @@ fn boxes_of_clusters<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let labels = arrays::labels(labels, "labels")?;
-    let labels = labels
-        .as_slice()
-        .map_err(|_| invalid("labels", "array must be contiguous"))?;
+    let labels = labels.as_slice("labels")?;
     let boxes = run_serial(py, || pg_core::pca::cluster_boxes(pts, labels, fit))?;
     boxes_out(py, boxes)
 }
@@ -866,9 +864,7 @@ fn recover_objects<'py>(
     let pts = pts.as_slice("coarse_points")?;
     let pixels = arrays::indices(coarse_pixels, "coarse_pixels")?;
     let labels = arrays::labels(labels, "labels")?;
-    let labels = labels
-        .as_slice()
-        .map_err(|_| invalid("labels", "array must be contiguous"))?;
+    let labels = labels.as_slice("labels")?;
     let intr = pg_core::depth::Intrinsics {
         width,
         height,
