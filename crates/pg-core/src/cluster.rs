@@ -14,8 +14,10 @@
 //!   on a dense grid, so a cell's points are all neighbours and DBSCAN
 //!   becomes work per cell — dense cells are core without a distance, core
 //!   cells are joined by union-find at the first close pair (Gunawan 2013;
-//!   de Berg, Gunawan & Roeloffzen 2017). O(N + C) for C dense cells,
-//!   bounded by a multiple of N.
+//!   de Berg, Gunawan & Roeloffzen 2017); a pair of cells, or a point and a
+//!   cell, whose boxes of core points are at least eps apart is skipped
+//!   without distances. O(N + C) for C dense cells, bounded by a multiple
+//!   of N.
 //! - When the cloud's box needs too many dense cells (a sparse cloud with a
 //!   large extent): a [`RadiusGrid`] of side `eps`. O(N log N) grid build +
 //!   O(N k) neighbour work (k = mean neighbours within eps), O(N) memory —
@@ -269,6 +271,8 @@ struct CellGrid {
     dense_of_cell: Vec<u32>,
     /// Dense-index steps to the 124 cells within two cells, nearest first.
     deltas: Vec<isize>,
+    /// The positive ones, in the same order: each pair of cells seen once.
+    forward_deltas: Vec<isize>,
 }
 
 impl CellGrid {
@@ -356,7 +360,7 @@ impl CellGrid {
         }
         offsets.sort_by_key(|o| o.iter().map(|v| v * v).sum::<isize>());
         let (dx, dy) = (dims[0] as isize, dims[1] as isize);
-        let deltas = offsets
+        let deltas: Vec<isize> = offsets
             .iter()
             .map(|o| (o[2] * dy + o[1]) * dx + o[0])
             .collect();
@@ -367,6 +371,7 @@ impl CellGrid {
             cell_of_point,
             cell_of_dense,
             dense_of_cell,
+            forward_deltas: deltas.iter().copied().filter(|&d| d > 0).collect(),
             deltas,
         }))
     }
@@ -385,14 +390,18 @@ impl CellGrid {
     #[inline]
     fn neighbours_of(&self, c: u32, forward: bool) -> impl Iterator<Item = u32> + '_ {
         let d = self.dense_of_cell[c as usize] as isize;
-        self.deltas
-            .iter()
-            .filter(move |&&delta| !forward || delta > 0)
-            .filter_map(move |&delta| {
-                // In the padded grid, two cells from any occupied cell.
-                let id = self.cell_of_dense[(d + delta) as usize];
-                id.checked_sub(1)
-            })
+        // Selected up front, not filtered per cell: the signs of the
+        // distance-ordered deltas alternate, a mispredicted branch each.
+        let deltas = if forward {
+            &self.forward_deltas
+        } else {
+            &self.deltas
+        };
+        deltas.iter().filter_map(move |&delta| {
+            // In the padded grid, two cells from any occupied cell.
+            let id = self.cell_of_dense[(d + delta) as usize];
+            id.checked_sub(1)
+        })
     }
 
     /// The squared distance as Open3D (nanoflann) computes it.
@@ -433,6 +442,13 @@ impl CellGrid {
         let has_core: Vec<bool> = (0..cells as u32)
             .map(|c| core_in(c).next().is_some())
             .collect();
+        // Per cell, the box of its core points: a cell or point at least eps
+        // from a box has no core point of that box's cell within eps, so its
+        // pair tests are skipped (most of the cells two cells away).
+        let core_box: Vec<CoreBox> = (0..cells as u32)
+            .map(|c| CoreBox::of(core_in(c).map(|k| &self.sorted[k])))
+            .collect();
+        let far = |gap2: f64| gap2 * (1.0 - PRUNE_MARGIN) >= eps2;
         let mut parent: Vec<u32> = (0..cells as u32).collect();
         fn find(parent: &mut [u32], mut c: u32) -> u32 {
             while parent[c as usize] != c {
@@ -446,21 +462,29 @@ impl CellGrid {
             if !has_core[c as usize] {
                 continue;
             }
+            // The root of c, kept up to date: only this loop links it.
+            let mut rc = find(&mut parent, c);
             for nb in self.neighbours_of(c, true) {
                 if !has_core[nb as usize] {
                     continue;
                 }
-                let (rc, rn) = (find(&mut parent, c), find(&mut parent, nb));
+                let rn = find(&mut parent, nb);
                 if rc == rn {
+                    continue;
+                }
+                let nb_box = &core_box[nb as usize];
+                if far(core_box[c as usize].gap2(nb_box)) {
                     continue;
                 }
                 let close = core_in(c).any(|i| {
                     let p = &self.sorted[i];
-                    core_in(nb).any(|j| Self::d2(p, &self.sorted[j]) < eps2)
+                    !far(nb_box.point_gap2(p))
+                        && core_in(nb).any(|j| Self::d2(p, &self.sorted[j]) < eps2)
                 });
                 if close {
                     let (a, b) = (rc.min(rn), rc.max(rn));
                     parent[b as usize] = a;
+                    rc = a;
                 }
             }
         }
@@ -496,7 +520,10 @@ impl CellGrid {
                     continue;
                 }
                 let label = label_of_root[find(&mut parent, c) as usize];
-                if label < best && core_in(c).any(|j| Self::d2(p, &self.sorted[j]) < eps2) {
+                if label < best
+                    && !far(core_box[c as usize].point_gap2(p))
+                    && core_in(c).any(|j| Self::d2(p, &self.sorted[j]) < eps2)
+                {
                     best = label;
                 }
             }
@@ -508,6 +535,56 @@ impl CellGrid {
             labels,
             n_clusters: next_label as usize,
         }
+    }
+}
+
+/// Relative margin of the box pruning: a box gap counts as "at least eps"
+/// only when it is so by far more than the rounding of the f64 squared
+/// distances (a few ulps), so no pair closer than eps is ever skipped.
+const PRUNE_MARGIN: f64 = 1e-9;
+
+/// Axis-aligned box of some points (empty: `lo > hi`, at infinite gap).
+struct CoreBox {
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl CoreBox {
+    fn of<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> Self {
+        let mut b = Self {
+            lo: [f64::INFINITY; 3],
+            hi: [f64::NEG_INFINITY; 3],
+        };
+        for p in points {
+            for (k, &x) in p.iter().enumerate() {
+                b.lo[k] = b.lo[k].min(x);
+                b.hi[k] = b.hi[k].max(x);
+            }
+        }
+        b
+    }
+
+    /// Squared gap between two boxes (0 when they overlap; infinite when
+    /// either is empty).
+    fn gap2(&self, other: &Self) -> f64 {
+        (0..3)
+            .map(|k| {
+                let g = (self.lo[k] - other.hi[k])
+                    .max(other.lo[k] - self.hi[k])
+                    .max(0.0);
+                g * g
+            })
+            .sum()
+    }
+
+    /// Squared distance from `p` to the box (infinite when it is empty).
+    fn point_gap2(&self, p: &[f64; 3]) -> f64 {
+        (0..3)
+            .map(|k| {
+                let g = (self.lo[k] - p[k]).max(p[k] - self.hi[k]).max(0.0);
+                g * g
+            })
+            .sum()
     }
 }
 
@@ -625,6 +702,31 @@ mod tests {
     /// The dense-cell DBSCAN gives exactly the breadth-first search's labels
     /// (uniform clouds: many border points reachable from two clusters;
     /// a blob with clustered surfaces, as the pipeline sees).
+    /// Core points about eps apart in every direction, across cells up to
+    /// two apart: the box pruning never drops a pair closer than eps.
+    #[test]
+    fn pairs_at_eps_across_cells() {
+        let eps = 0.02;
+        let a = [0.1f32, 0.2, 0.5];
+        for dir in [
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [1.0, 1.0, 1.0],
+            [1.0, -2.0, 0.5],
+        ] {
+            let len = (dir.iter().map(|d: &f64| d * d).sum::<f64>()).sqrt();
+            for scale in [0.999, 1.0 - 1e-6, 1.0, 1.0 + 1e-6, 1.001] {
+                let b: Point3 =
+                    std::array::from_fn(|k| (a[k] as f64 + dir[k] / len * eps * scale) as f32);
+                let mut pts = vec![a; 12];
+                pts.extend(std::iter::repeat_n(b, 12));
+                let want = brute_dbscan(&pts, eps, 10);
+                let cells = CellGrid::new(&pts, eps).unwrap().expect("dense grid");
+                assert_eq!(cells.dbscan(&pts, eps, 10).labels, want, "{dir:?} {scale}");
+            }
+        }
+    }
+
     #[test]
     fn cell_grid_matches_radius_grid_search() {
         let mut surfaces = Vec::new();

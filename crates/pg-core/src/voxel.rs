@@ -17,10 +17,11 @@
 //! time) as coordinate columns:
 //! - keys, and the cache line and block index each key's lookup needs, in
 //!   loops LLVM vectorises (AVX-512 or AVX2 when the CPU has them, chosen at
-//!   run time): the quotient is a multiply by `1 / voxel`, which can differ
-//!   from Open3D's division by an ulp, so a quotient within 1e-9 of an
-//!   integer is redone with the division — the cell is always exactly
-//!   Open3D's `floor`;
+//!   run time): on x and y the quotient is a multiply by `1 / voxel`, which
+//!   can differ from Open3D's division by an ulp, so a quotient within 1e-9
+//!   of an integer is redone with the division; z, whose quantised depths
+//!   land on cell boundaries often, is divided outright — the cell is always
+//!   exactly Open3D's `floor`;
 //! - then scalar passes without data-dependent branches split the points
 //!   into runs of consecutive same-voxel points (consecutive pixels of a
 //!   depth image mostly share a voxel), find each run's slot (super-cells
@@ -179,7 +180,14 @@ impl Grid {
             for (axis, &v) in w.iter().enumerate() {
                 // q >= 0.5 for a point of the cloud (the origin is half a
                 // voxel below its minimum), so truncation is the floor.
-                let q = (v - self.origin[axis]) * self.inv_voxel;
+                // z by Open3D's division itself: depth quantised in 1 mm
+                // steps lands on a 4 mm boundary every fourth raw value, and
+                // the divider runs beside the other lanes' work.
+                let q = if axis == 2 {
+                    (v - self.origin[axis]) / self.voxel
+                } else {
+                    (v - self.origin[axis]) * self.inv_voxel
+                };
                 // Clamped by selects (a NaN fails both), so the conversion
                 // below is in range: a valid point's q already is.
                 let q = if q > 0.0 { q } else { 0.0 };
@@ -192,8 +200,10 @@ impl Grid {
                 // ones; `as` would saturate lane by lane in scalar code.
                 // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
                 let cell: i32 = unsafe { q.to_int_unchecked() };
-                let frac = q - f64::from(cell);
-                c |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
+                if axis != 2 {
+                    let frac = q - f64::from(cell);
+                    c |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
+                }
                 k |= u64::from(cell as u32) << shifts[axis];
                 l |= line_local_of(cell as u32, axis);
             }
