@@ -57,8 +57,9 @@ struct KeyLanes {
     keys: Box<[u64; CHUNK]>,
     close: Box<[u32; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
-    /// The coordinates in f64 (converted once, for the prefix sums).
-    wide: Box<[[f64; 3]; CHUNK]>,
+    /// The coordinates in f64 (converted once, for the prefix sums) and the
+    /// point's weight (1, or 0 for a point to skip): one 4-lane add each.
+    wide: Box<[[f64; 4]; CHUNK]>,
 }
 
 impl KeyLanes {
@@ -67,7 +68,7 @@ impl KeyLanes {
             keys: Box::new([0; CHUNK]),
             close: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
-            wide: Box::new([[0.0; 3]; CHUNK]),
+            wide: Box::new([[0.0; 4]; CHUNK]),
         }
     }
 }
@@ -155,9 +156,10 @@ impl Grid {
     /// Keys of a chunk of points given as coordinate columns, into
     /// `keys[..len]`, in loops that vectorise (one per axis, f64 lanes).
     /// Only valid points must be finite and inside the grid; the others get
-    /// garbage keys, which the caller ignores.
+    /// garbage keys, which the caller ignores; `valid` (0 or 1 per point)
+    /// becomes the weight lane of `lanes.wide`.
     #[inline(always)]
-    fn chunk_keys(&self, cols: [&[f32]; 3], lanes: &mut KeyLanes) {
+    fn chunk_keys(&self, cols: [&[f32]; 3], valid: &[u8], lanes: &mut KeyLanes) {
         let len = cols[0].len().min(CHUNK);
         let shifts = [self.shift[0], self.shift[1], 0];
         let KeyLanes {
@@ -174,10 +176,11 @@ impl Grid {
             .zip(&mut close[..len])
             .zip(&mut line_local[..len])
             .zip(&mut wide[..len]);
-        for (((((key, near), ll), w), &x), (&y, &z)) in outs.zip(xs).zip(ys.iter().zip(zs)) {
+        let ins = xs.iter().zip(ys).zip(zs.iter().zip(&valid[..len]));
+        for ((((key, near), ll), w), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
             let (mut k, mut c, mut l) = (0u64, 0u32, 0u32);
-            *w = [f64::from(x), f64::from(y), f64::from(z)];
-            for (axis, &v) in w.iter().enumerate() {
+            *w = [f64::from(x), f64::from(y), f64::from(z), f64::from(weight)];
+            for (axis, &v) in w[..3].iter().enumerate() {
                 // q >= 0.5 for a point of the cloud (the origin is half a
                 // voxel below its minimum), so truncation is the floor.
                 // z by Open3D's division itself: depth quantised in 1 mm
@@ -395,7 +398,8 @@ impl Voxels {
 
     /// Add a chunk of at most [`CHUNK`] points, given as coordinate columns;
     /// `valid[j] == 0` marks a point to skip (its coordinates must be 0, so
-    /// that it can join the current run with zero weight). With
+    /// that it can join the current run with zero weight), 1 a point to
+    /// keep; `ALL_VALID` promises that all are 1. With
     /// `slot_of_point`, it receives each point's slot (a skipped point gets
     /// its run's).
     ///
@@ -411,7 +415,7 @@ impl Voxels {
         slot_of_point: Option<&mut [u32]>,
     ) {
         let len = cols[0].len().min(CHUNK);
-        self.grid.chunk_keys(cols, &mut self.lanes);
+        self.grid.chunk_keys(cols, valid, &mut self.lanes);
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
         // Rare: a quotient too close to an integer to trust the multiply
@@ -435,7 +439,6 @@ impl Voxels {
         let (mut last, mut prefix) = (self.last_key, self.prefix);
         let heads = &mut self.heads;
         let mut n = 0;
-        // Indexed: `valid` is empty when ALL_VALID, so it cannot be zipped.
         #[allow(clippy::needless_range_loop)]
         for j in 0..len {
             let is_valid = ALL_VALID || valid[j] != 0;
@@ -448,10 +451,9 @@ impl Voxels {
             n += usize::from(is_valid & (key != last));
             last = if is_valid { key } else { last };
             let w = self.lanes.wide[j];
-            prefix[0] += w[0];
-            prefix[1] += w[1];
-            prefix[2] += w[2];
-            prefix[3] += if is_valid { 1.0 } else { 0.0 };
+            for k in 0..4 {
+                prefix[k] += w[k];
+            }
         }
         // (2) A slot per run, without data-dependent branches but the
         // cache miss (a few percent of runs).
@@ -584,7 +586,7 @@ simd_dispatch! {
             let n = chunk.len();
             voxels.add_chunk::<true>(
                 [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
-                &[],
+                &[1; CHUNK][..n],
                 Some(slots),
             );
         }
