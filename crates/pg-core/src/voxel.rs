@@ -508,10 +508,10 @@ impl Voxels {
             out[from..len].fill(run_slot.saturating_sub(1));
         }
         for head in &heads[..n] {
+            // Whole lanes at once (element by element, LLVM kept it scalar).
+            let run: [f64; 4] = std::array::from_fn(|k| head.prefix[k] - run_start[k]);
             let total = &mut self.sums[slot as usize];
-            for k in 0..4 {
-                total[k] += head.prefix[k] - run_start[k];
-            }
+            *total = std::array::from_fn(|k| total[k] + run[k]);
             (slot, run_start) = (head.slot, head.prefix);
         }
         (self.last_key, self.prefix) = (last, prefix);
