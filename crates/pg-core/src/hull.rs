@@ -16,6 +16,12 @@
 //! well under 1 % of the cloud. The filters run on coordinate columns in
 //! loops that vectorise (AVX-512 or AVX2, chosen at run time).
 //!
+//! [`plane_hull`] on a large cloud first tests every point against the
+//! octagon of a subsample in f32, straight from its camera-frame
+//! coordinates, with a tolerance above the f32 rounding (so no possible
+//! vertex is dropped); only the band left along the boundary (about a tenth
+//! of a table) is projected in f64 for the steps above.
+//!
 //! Complexity: O(N) for the filters, O(M log M) for the sort of the M
 //! survivors (M = N in the worst case, a cloud on a circle), O(M) chain.
 
@@ -416,22 +422,179 @@ pub struct PlaneHull {
     pub indices: Vec<u32>,
 }
 
+/// Below this many points [`plane_hull`] goes straight to the f64 filters.
+const PREFILTER_MIN_POINTS: usize = 4096;
+
+/// The octagon's edges as planes in the camera frame, `[ax, ay, az, b]` with
+/// `a . p + b` the (f64) depth of `p`'s projection inside the edge, rounded
+/// to f32; and the largest `|b|`.
+fn octagon_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; 8], f64) {
+    let mut largest = 0f64;
+    let planes = std::array::from_fn(|i| {
+        let [a, b, c] = lines[i % lines.len()];
+        let normal = frame.u * a + frame.v * b;
+        let offset = c - normal.dot(&frame.origin);
+        largest = largest.max(offset.abs());
+        [
+            normal.x as f32,
+            normal.y as f32,
+            normal.z as f32,
+            offset as f32,
+        ]
+    });
+    (planes, largest)
+}
+
+simd_dispatch! {
+    /// Positions (ascending, into `ix`, or into `points` for `None`; indices
+    /// already checked) of the points whose f32 depth inside the octagon
+    /// `planes` is at most `slope * |p|_1 + floor`: every point that is not
+    /// more than that inside all eight edges. The points are gathered into
+    /// coordinate columns, then tested a block of 64 at a time with the 8
+    /// planes unrolled, so the loop over the points vectorises.
+    fn octagon_band(
+        points: &[Point3],
+        ix: Option<&[u32]>,
+        planes: &[[f32; 4]; 8],
+        slope: f32,
+        floor: f32,
+    ) -> Vec<u32> {
+        const BLOCK: usize = 64;
+        // Coordinate columns first (a gather through `ix`), so the test
+        // below is a plain loop over columns.
+        let n = ix.map_or(points.len(), <[u32]>::len);
+        let (mut xs, mut ys, mut zs) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
+        match ix {
+            Some(ix) => {
+                for (((x, y), z), &i) in cols.zip(ix) {
+                    [*x, *y, *z] = points[i as usize];
+                }
+            }
+            None => {
+                for (((x, y), z), p) in cols.zip(points) {
+                    [*x, *y, *z] = *p;
+                }
+            }
+        }
+        let coef = |k: usize| -> [f32; 8] { std::array::from_fn(|i| planes[i][k]) };
+        let (ax, ay, az, b) = (coef(0), coef(1), coef(2), coef(3));
+        let outside = |x: f32, y: f32, z: f32| {
+            let mut depth = f32::INFINITY;
+            for i in 0..8 {
+                let e = ax[i] * x + ay[i] * y + az[i] * z + b[i];
+                depth = if e < depth { e } else { depth };
+            }
+            depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
+        };
+        let mut keep = Vec::with_capacity(n / 8 + 8);
+        let blocks = xs
+            .chunks_exact(BLOCK)
+            .zip(ys.chunks_exact(BLOCK))
+            .zip(zs.chunks_exact(BLOCK));
+        let tail = blocks.len() * BLOCK;
+        for (blk, ((bx, by), bz)) in blocks.enumerate() {
+            let mut flags = [false; BLOCK];
+            for (((f, &x), &y), &z) in flags.iter_mut().zip(bx).zip(by).zip(bz) {
+                *f = outside(x, y, z);
+            }
+            let mut mask = 0u64;
+            for (j, &f) in flags.iter().enumerate() {
+                mask |= u64::from(f) << j;
+            }
+            while mask != 0 {
+                keep.push((blk * BLOCK) as u32 + mask.trailing_zeros());
+                mask &= mask - 1;
+            }
+        }
+        keep.extend((tail..n).filter(|&k| outside(xs[k], ys[k], zs[k])).map(|k| k as u32));
+        keep
+    }
+}
+
+/// The points of `points[idx]` (input indices) that may be vertices of its
+/// hull in `frame`, for a large cloud: the octagon of the extremes of every
+/// 8th point (projected in f64), then every point tested against it in f32
+/// straight from its camera-frame coordinates (no projected columns), with
+/// a tolerance above the f32 rounding. A point dropped is inside the octagon
+/// in f64 by a positive margin, so strictly inside the hull: the hull of
+/// the survivors is the hull of the cloud, vertex for vertex. `None` when the
+/// octagon is degenerate or the coordinates too large for f32 to be worth it.
+fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Option<Vec<u32>> {
+    let n = idx.map_or(points.len(), <[u32]>::len);
+    let index_of = |k: usize| idx.map_or(k as u32, |ix| ix[k]);
+    let (su, sv): (Vec<f64>, Vec<f64>) = (0..n)
+        .step_by(8)
+        .map(|k| -> (f64, f64) { frame.to_2d(&points[index_of(k) as usize]).into() })
+        .unzip();
+    let sample = Columns { u: &su, v: &sv };
+    let dirs = directions();
+    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
+    let octagon = extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter())?;
+    let (planes, largest_offset) = octagon_planes(frame, &inward_lines(&octagon));
+    // f32 error of a depth: the rounding of the coefficients and of four
+    // operations, each 2^-24 of |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16
+    // ulps leave a wide margin. The floor adds 1 µm, far above the rounding
+    // of the f64 projection (1e-16 relative), so a point dropped here is
+    // strictly inside the octagon of the f64 coordinates too.
+    let ulps = 16.0 * f32::EPSILON;
+    let floor = f64::from(ulps) * largest_offset + 1e-6;
+    if !floor.is_finite() || floor >= 1e-3 {
+        return None; // coordinates hundreds of metres out: f64 only
+    }
+    let band = octagon_band(points, idx, &planes, ulps, floor as f32);
+    Some(band.into_iter().map(|k| index_of(k as usize)).collect())
+}
+
 /// Convex hull of `points[idx]` (all points when `idx` is `None`) projected
 /// onto `plane`.
+///
+/// A large cloud is first cut to a band along its boundary by
+/// [`prefilter`], which keeps every possible vertex; only the band is
+/// projected in f64 and goes through [`convex_hull_2d`]'s filters and sort.
 ///
 /// # Errors
 /// As [`convex_hull_2d`] and [`plane_frame`]; out-of-range indices.
 pub fn plane_hull(points: &[Point3], idx: Option<&[u32]>, plane: &[f64; 4]) -> Result<PlaneHull> {
+    plane_hull_with(points, idx, plane, true)
+}
+
+/// [`plane_hull`], with or without the prefilter (tests compare the two).
+fn plane_hull_with(
+    points: &[Point3],
+    idx: Option<&[u32]>,
+    plane: &[f64; 4],
+    use_prefilter: bool,
+) -> Result<PlaneHull> {
     let frame = plane_frame(plane)?;
     crate::check_finite(points, "points")?;
-    let (u, v) = match idx {
+    let count = idx.map_or(points.len(), <[u32]>::len);
+    // The largest index (a reduction that vectorises) decides the check.
+    let out_of_range = |ix: &[u32]| {
+        ix.iter()
+            .copied()
+            .max()
+            .filter(|&i| i as usize >= points.len())
+    };
+    let band = match idx.and_then(out_of_range) {
+        Some(bad) => {
+            return Err(PgError::invalid(
+                "indices",
+                format!("index {bad} out of range for {} points", points.len()),
+            ))
+        }
+        None if use_prefilter && count >= PREFILTER_MIN_POINTS => prefilter(&frame, points, idx),
+        None => None,
+    };
+    let ix = band.as_deref().or(idx);
+    let (u, v) = match ix {
         Some(ix) => project_indexed(&frame, points, ix)?,
         None => points
             .iter()
             .map(|p| -> (f64, f64) { frame.to_2d(p).into() })
             .unzip(),
     };
-    let index_of = |k: usize| idx.map_or(k as u32, |ix| ix[k]);
+    let index_of = |k: usize| ix.map_or(k as u32, |ix| ix[k]);
     let hull = hull_of_columns(Columns { u: &u, v: &v })?;
     let polygon: Vec<[f64; 2]> = hull.iter().map(|&k| [u[k], v[k]]).collect();
     let vertices = polygon
@@ -513,6 +676,65 @@ mod tests {
                 assert!(akl_toussaint(cols).len() <= pts.len());
             }
         }
+    }
+
+    /// The f32 prefilter changes nothing: the same polygon, vertices and
+    /// indices as the f64 filters alone, on large noisy tilted clouds
+    /// (with and without an index list, points near the edges included).
+    #[test]
+    fn prefilter_keeps_the_hull() {
+        let mut s = 21u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // A tilted plane 0.4-0.9 m in front of the camera.
+        let plane = [0.0, -0.766, -0.643, 0.45];
+        let frame = plane_frame(&plane).unwrap();
+        let mut clouds: Vec<Vec<Point3>> = Vec::new();
+        for shape in 0..4 {
+            let cloud = (0..30_000)
+                .map(|i| {
+                    let (a, b) = (rnd(), rnd());
+                    let xy = match shape {
+                        // a trapezoid (the table seen in perspective)
+                        0 => [(a - 0.5) * (0.4 + 0.6 * b), b * 0.5],
+                        // a disc
+                        1 => {
+                            let (r, t) = (a.sqrt() * 0.3, b * std::f64::consts::TAU);
+                            [r * t.cos(), r * t.sin()]
+                        }
+                        // a grid with exact duplicates and collinear edges
+                        2 => [(i % 150) as f64 * 0.004, (i / 150 % 100) as f64 * 0.004],
+                        // points on a circle
+                        _ => [(a * 7.0).cos() * 0.25, (a * 7.0).sin() * 0.25],
+                    };
+                    let h = (rnd() - 0.5) * 0.004;
+                    let p = frame.to_3d(xy, h);
+                    [p.x as f32, p.y as f32, p.z as f32]
+                })
+                .collect();
+            clouds.push(cloud);
+        }
+        for (shape, cloud) in clouds.iter().enumerate() {
+            let with = plane_hull_with(cloud, None, &plane, true).unwrap();
+            let without = plane_hull_with(cloud, None, &plane, false).unwrap();
+            assert_eq!(with, without);
+            let idx: Vec<u32> = (0..cloud.len() as u32).rev().step_by(3).collect();
+            let with = plane_hull_with(cloud, Some(&idx), &plane, true).unwrap();
+            let without = plane_hull_with(cloud, Some(&idx), &plane, false).unwrap();
+            assert_eq!(with, without);
+            let band = prefilter(&frame, cloud, None).unwrap().len();
+            // A filter, not a copy (a circle's points are all on the boundary).
+            assert!(
+                shape == 3 || band < cloud.len() / 4,
+                "shape {shape}: {band}"
+            );
+        }
+        let bad = [0u32, 40_000];
+        assert!(plane_hull(&clouds[0], Some(&bad), &plane).is_err());
     }
 
     #[test]
