@@ -308,15 +308,24 @@ impl CellGrid {
         }
         let origin = lo.map(f64::from);
         let inv = 1.0 / side;
+        // Cells < 2^23 (DENSE_CELLS_MAX), so every index fits in u32 and
+        // each axis in i32: the loop vectorises (no saturating f64 -> usize).
+        let top: [f64; 3] = std::array::from_fn(|k| (dims[k] - 1 - 2 * PAD) as f64);
+        let [dx, dy] = [dims[0] as u32, dims[1] as u32];
         let dense: Vec<u32> = points
             .iter()
             .map(|p| {
-                let c: [usize; 3] = std::array::from_fn(|k| {
-                    // In range by construction; `min` guards rounding at hi.
-                    (((f64::from(p[k]) - origin[k]) * inv) as usize).min(dims[k] - 1 - 2 * PAD)
-                        + PAD
+                let c: [u32; 3] = std::array::from_fn(|k| {
+                    // In range by construction; the clamps guard rounding
+                    // at hi (and make the conversion below defined).
+                    let q = (f64::from(p[k]) - origin[k]) * inv;
+                    let q = if q > 0.0 { q } else { 0.0 };
+                    let q = if q < top[k] { q } else { top[k] };
+                    // SAFETY: 0 <= q <= top < 2^23, not NaN (finite points).
+                    let cell: i32 = unsafe { q.to_int_unchecked() };
+                    cell as u32 + PAD as u32
                 });
-                ((c[2] * dims[1] + c[1]) * dims[0] + c[0]) as u32
+                (c[2] * dy + c[1]) * dx + c[0]
             })
             .collect();
         // Counting sort by dense cell; cells numbered in dense order.

@@ -109,7 +109,7 @@ simd_dispatch! {
 simd_dispatch! {
     /// Indices (ascending) of the points whose f32 height is in the band
     /// widened by a bound on its f32 error: a superset of the f64 answer.
-    /// Eight points at a time, branch-free but for a chunk with a hit.
+    /// Branch-free but for a block with a hit.
     fn height_band_candidates(points: &[Point3], frame: &PlaneFrame, opts: &PrismOptions) -> Vec<u32> {
         let [nx, ny, nz] = [frame.n.x as f32, frame.n.y as f32, frame.n.z as f32];
         let d = frame.d as f32;
@@ -122,16 +122,27 @@ simd_dispatch! {
             let guard = ulps * (p[0].abs() + p[1].abs() + p[2].abs() + d_abs);
             (h + guard >= lo_h) & (h - guard <= hi_h)
         };
+        // Blocks of 64 points as coordinate columns first (a transpose), so
+        // the test is a plain loop over columns that vectorises 8 wide.
+        const BLOCK: usize = 64;
         let mut out = Vec::new();
-        let chunks = points.chunks_exact(8);
-        let tail = chunks.len() * 8;
-        for (c, chunk) in chunks.enumerate() {
-            let mut mask = 0u32;
-            for (k, p) in chunk.iter().enumerate() {
-                mask |= u32::from(maybe(p)) << k;
+        let blocks = points.chunks_exact(BLOCK);
+        let tail = blocks.len() * BLOCK;
+        let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
+        for (b, block) in blocks.enumerate() {
+            for (((x, y), z), p) in xs.iter_mut().zip(&mut ys).zip(&mut zs).zip(block) {
+                [*x, *y, *z] = *p;
+            }
+            let mut flags = [false; BLOCK];
+            for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
+                *f = maybe(&[x, y, z]);
+            }
+            let mut mask = 0u64;
+            for (j, &f) in flags.iter().enumerate() {
+                mask |= u64::from(f) << j;
             }
             while mask != 0 {
-                out.push((c * 8) as u32 + mask.trailing_zeros());
+                out.push((b * BLOCK) as u32 + mask.trailing_zeros());
                 mask &= mask - 1;
             }
         }
