@@ -333,11 +333,40 @@ mod avx2 {
         table
     };
 
-    /// The x, y and z of four points as f32 lanes.
+    /// `_mm_shuffle_ps` immediate: lanes `i0, i1` of the first operand,
+    /// then `i2, i3` of the second.
+    const fn pick(i0: i32, i1: i32, i2: i32, i3: i32) -> i32 {
+        i0 | i1 << 2 | i2 << 4 | i3 << 6
+    }
+
+    /// The x, y and z of four points as f32 lanes: three loads of the 12
+    /// packed floats and seven shuffles (not 12 scalar loads and inserts).
     #[inline]
     #[target_feature(enable = "avx2")]
     fn columns4(q: &[Point3]) -> [__m128; 3] {
-        [0, 1, 2].map(|a| _mm_setr_ps(q[0][a], q[1][a], q[2][a], q[3][a]))
+        // Callers pass exact chunks of four (a predicted branch, no panic).
+        let Ok(q) = <&[Point3; 4]>::try_from(q) else {
+            return [_mm_setzero_ps(); 3];
+        };
+        let f = q.as_ptr().cast::<f32>();
+        // SAFETY: four points are 12 contiguous f32 (`[f32; 3]` has no
+        // padding); unaligned loads are allowed.
+        let (a, b, c) = unsafe {
+            (
+                _mm_loadu_ps(f),
+                _mm_loadu_ps(f.add(4)),
+                _mm_loadu_ps(f.add(8)),
+            )
+        };
+        // a = x0 y0 z0 x1, b = y1 z1 x2 y2, c = z2 x3 y3 z3.
+        let b2c1 = _mm_shuffle_ps::<{ pick(2, 2, 1, 1) }>(b, c); // x2 x2 x3 x3
+        let x = _mm_shuffle_ps::<{ pick(0, 3, 0, 2) }>(a, b2c1);
+        let a1b0 = _mm_shuffle_ps::<{ pick(1, 1, 0, 0) }>(a, b); // y0 y0 y1 y1
+        let b3c2 = _mm_shuffle_ps::<{ pick(3, 3, 2, 2) }>(b, c); // y2 y2 y3 y3
+        let y = _mm_shuffle_ps::<{ pick(0, 2, 0, 2) }>(a1b0, b3c2);
+        let a2b1 = _mm_shuffle_ps::<{ pick(2, 2, 1, 1) }>(a, b); // z0 z0 z1 z1
+        let z = _mm_shuffle_ps::<{ pick(0, 2, 0, 3) }>(a2b1, c);
+        [x, y, z]
     }
 
     #[inline]
@@ -370,8 +399,8 @@ mod avx2 {
         // SAFETY: `sse` holds 8 f32; unaligned loads are allowed.
         let mut acc_sse = unsafe { [_mm_loadu_ps(sse.as_ptr()), _mm_loadu_ps(sse[4..].as_ptr())] };
         for octet in octets.chunks_exact(8) {
-            for half in 0..2 {
-                let (r, abs) = abs_residual4(plane, columns4(&octet[half * 4..half * 4 + 4]));
+            for (half, quad) in octet.chunks_exact(4).enumerate() {
+                let (r, abs) = abs_residual4(plane, columns4(quad));
                 let hit = _mm_cmplt_ps(abs, thr);
                 // The mask is -1 per hit: subtracting it counts.
                 acc_count[half] = _mm_sub_epi32(acc_count[half], _mm_castps_si128(hit));
