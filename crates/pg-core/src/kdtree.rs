@@ -110,9 +110,19 @@ impl<'a> KdTree<'a> {
                         .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
                         .sum::<f64>();
                     if best.len() < k || d < best[best.len() - 1].0 {
-                        let pos = best.partition_point(|&(bd, _)| bd <= d);
-                        best.insert(pos, (d, i));
-                        best.truncate(k);
+                        // Sorted insertion by shifting from the end (k is
+                        // small): no `insert` memmove call per candidate.
+                        if best.len() < k {
+                            best.push((d, i));
+                        } else {
+                            let last = best.len() - 1;
+                            best[last] = (d, i);
+                        }
+                        let mut at = best.len() - 1;
+                        while at > 0 && best[at - 1].0 > d {
+                            best.swap(at - 1, at);
+                            at -= 1;
+                        }
                     }
                 }
             }
