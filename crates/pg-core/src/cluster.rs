@@ -708,9 +708,6 @@ mod tests {
         }
     }
 
-    /// The dense-cell DBSCAN gives exactly the breadth-first search's labels
-    /// (uniform clouds: many border points reachable from two clusters;
-    /// a blob with clustered surfaces, as the pipeline sees).
     /// Core points about eps apart in every direction, across cells up to
     /// two apart: the box pruning never drops a pair closer than eps.
     #[test]
@@ -736,6 +733,9 @@ mod tests {
         }
     }
 
+    /// The dense-cell DBSCAN gives exactly the breadth-first search's labels
+    /// (uniform clouds: many border points reachable from two clusters;
+    /// a blob with clustered surfaces, as the pipeline sees).
     #[test]
     fn cell_grid_matches_radius_grid_search() {
         let mut surfaces = Vec::new();

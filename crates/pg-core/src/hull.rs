@@ -178,6 +178,14 @@ fn extreme_polygon(
     (polygon.len() >= 3 && polygon_area(&polygon) > 0.0).then_some(polygon)
 }
 
+/// The polygon of the extremes of `sample` in the eight compass directions
+/// ([`extreme_polygon`]).
+fn compass_octagon(sample: Columns<'_>) -> Option<Vec<[f64; 2]>> {
+    let dirs = directions();
+    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
+    extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter())
+}
+
 /// The points `pts[ix]` as new columns.
 fn gather(pts: Columns<'_>, ix: impl Iterator<Item = usize>) -> (Vec<f64>, Vec<f64>) {
     ix.map(|i| (pts.u[i], pts.v[i])).unzip()
@@ -282,10 +290,7 @@ fn akl_toussaint(pts: Columns<'_>) -> Vec<usize> {
     let dirs = directions();
     let step = if n >= 4096 { 8 } else { 1 };
     let (su, sv) = gather(pts, (0..n).step_by(step));
-    let sample = Columns { u: &su, v: &sv };
-    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
-    let octagon = extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter());
-    let coarse = match octagon {
+    let coarse = match compass_octagon(Columns { u: &su, v: &sv }) {
         Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
         None => (0..n).collect(),
     };
@@ -388,27 +393,17 @@ pub fn polygon_area(poly: &[[f64; 2]]) -> f64 {
 }
 
 simd_dispatch! {
-    /// Plane coordinates of `points[ix]` as two columns. Indices are clamped
-    /// in the loop and checked after it, so the loop has no early exit and
-    /// vectorises (gathers).
-    fn project_indexed(frame: &PlaneFrame, points: &[Point3], ix: &[u32]) -> Result<(Vec<f64>, Vec<f64>)> {
+    /// Plane coordinates of `points[ix]` as two columns (indices checked by
+    /// the caller). Indices are clamped in the loop, so it has no bounds
+    /// check to stop it vectorising (gathers).
+    fn project_indexed(frame: &PlaneFrame, points: &[Point3], ix: &[u32]) -> (Vec<f64>, Vec<f64>) {
         let last = points.len().saturating_sub(1);
         let (mut u, mut v) = (vec![0f64; ix.len()], vec![0f64; ix.len()]);
-        let mut out_of_range = false;
         for ((&i, uo), vo) in ix.iter().zip(&mut u).zip(&mut v) {
-            let i = i as usize;
-            out_of_range |= i > last;
-            let p = points.get(i.min(last)).copied().unwrap_or_default();
+            let p = points.get((i as usize).min(last)).copied().unwrap_or_default();
             [*uo, *vo] = frame.to_2d(&p);
         }
-        if out_of_range || (points.is_empty() && !ix.is_empty()) {
-            let bad = ix.iter().find(|&&i| i as usize >= points.len()).copied().unwrap_or_default();
-            return Err(PgError::invalid(
-                "indices",
-                format!("index {bad} out of range for {} points", points.len()),
-            ));
-        }
-        Ok((u, v))
+        (u, v)
     }
 }
 
@@ -498,14 +493,7 @@ simd_dispatch! {
             for (((f, &x), &y), &z) in flags.iter_mut().zip(bx).zip(by).zip(bz) {
                 *f = outside(x, y, z);
             }
-            let mut mask = 0u64;
-            for (j, &f) in flags.iter().enumerate() {
-                mask |= u64::from(f) << j;
-            }
-            while mask != 0 {
-                keep.push((blk * BLOCK) as u32 + mask.trailing_zeros());
-                mask &= mask - 1;
-            }
+            crate::simd::push_flagged(&mut keep, (blk * BLOCK) as u32, &flags);
         }
         keep.extend((tail..n).filter(|&k| outside(xs[k], ys[k], zs[k])).map(|k| k as u32));
         keep
@@ -527,10 +515,7 @@ fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Opti
         .step_by(8)
         .map(|k| -> (f64, f64) { frame.to_2d(&points[index_of(k) as usize]).into() })
         .unzip();
-    let sample = Columns { u: &su, v: &sv };
-    let dirs = directions();
-    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
-    let octagon = extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter())?;
+    let octagon = compass_octagon(Columns { u: &su, v: &sv })?;
     let (planes, largest_offset) = octagon_planes(frame, &inward_lines(&octagon));
     // f32 error of a depth: the rounding of the coefficients and of four
     // operations, each 2^-24 of |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16
@@ -588,7 +573,7 @@ fn plane_hull_with(
     };
     let ix = band.as_deref().or(idx);
     let (u, v) = match ix {
-        Some(ix) => project_indexed(&frame, points, ix)?,
+        Some(ix) => project_indexed(&frame, points, ix),
         None => points
             .iter()
             .map(|p| -> (f64, f64) { frame.to_2d(p).into() })

@@ -279,7 +279,7 @@ fn inlier_quads(
                 add_moments(lanes, k, p, shift);
             }
         }
-        push_bits(inliers, (q * 4) as u32, mask);
+        crate::simd::push_bits(inliers, (q * 4) as u32, u64::from(mask));
     }
 }
 
@@ -294,15 +294,6 @@ fn add_moments(lanes: &mut MomentLanes, k: usize, p: &Point3, shift: [f64; 3]) {
         .zip([x, y, z, x * x, x * y, x * z, y * y, y * z, z * z])
     {
         lane[k] += v;
-    }
-}
-
-/// Push `base + b` for every set bit `b` of `mask`, lowest first.
-#[inline]
-fn push_bits(out: &mut Vec<u32>, base: u32, mut mask: u32) {
-    while mask != 0 {
-        out.push(base + mask.trailing_zeros());
-        mask &= mask - 1;
     }
 }
 

@@ -137,14 +137,7 @@ simd_dispatch! {
             for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
                 *f = maybe(&[x, y, z]);
             }
-            let mut mask = 0u64;
-            for (j, &f) in flags.iter().enumerate() {
-                mask |= u64::from(f) << j;
-            }
-            while mask != 0 {
-                out.push((b * BLOCK) as u32 + mask.trailing_zeros());
-                mask &= mask - 1;
-            }
+            crate::simd::push_flagged(&mut out, (b * BLOCK) as u32, &flags);
         }
         out.extend((tail..points.len()).filter(|&i| maybe(&points[i])).map(|i| i as u32));
         out

@@ -51,6 +51,27 @@ macro_rules! simd_dispatch {
     };
 }
 
+/// Push `base + b` for every set bit `b` of `mask`, lowest first (the
+/// survivors of a branch-free test, written without a branch per point).
+#[inline(always)]
+pub(crate) fn push_bits(out: &mut Vec<u32>, base: u32, mut mask: u64) {
+    while mask != 0 {
+        out.push(base + mask.trailing_zeros());
+        mask &= mask - 1;
+    }
+}
+
+/// Push `base + j` for every `flags[j]` that is set: the flags become one
+/// bit mask (a loop that vectorises), whose set bits are walked.
+#[inline(always)]
+pub(crate) fn push_flagged(out: &mut Vec<u32>, base: u32, flags: &[bool; 64]) {
+    let mask = flags
+        .iter()
+        .enumerate()
+        .fold(0u64, |m, (j, &f)| m | u64::from(f) << j);
+    push_bits(out, base, mask);
+}
+
 /// Tests set this to run the baseline build of every [`simd_dispatch!`]
 /// function, to check that all builds agree bit for bit.
 #[cfg(test)]
