@@ -17,10 +17,12 @@
 //! time) as coordinate columns:
 //! - keys, and the cache line and block index each key's lookup needs, in
 //!   loops LLVM vectorises (AVX-512 or AVX2 when the CPU has them, chosen at
-//!   run time): on x and y the quotient is a multiply by `1 / voxel`, which
-//!   can differ from Open3D's division by an ulp, so a quotient within 1e-9
-//!   of an integer is redone with the division; z, whose quantised depths
-//!   land on cell boundaries often, is divided outright — the cell is always
+//!   run time). On x and y the quotient is taken in f32, eight lanes to an
+//!   AVX2 register: with a bound on its rounding error (`QuickAxis`), a
+//!   fraction farther than that from an integer has Open3D's floor, and the
+//!   few others (about 0.05 % of a depth frame's points) are redone with
+//!   Open3D's f64 division. z, whose quantised depths land on cell
+//!   boundaries often, is divided in f64 outright. Either way the cell is
 //!   exactly Open3D's `floor`;
 //! - then scalar passes without data-dependent branches split the points
 //!   into runs of consecutive same-voxel points (consecutive pixels of a
@@ -45,21 +47,22 @@ pub struct VoxelDown {
 
 /// Points per chunk of the kernel (a depth image goes a row at a time).
 const CHUNK: usize = 512;
-/// A quotient this close to an integer is redone with Open3D's division.
-const CLOSE: f64 = 1e-9;
 
-/// Per point of a chunk: its voxel key, whether its quotient was too close
-/// to an integer to trust ([`CLOSE`]), and `line | local << LOCAL_AT`: the
-/// line of its super-cell in the direct-mapped cache and the voxel's index
-/// in the super-cell's block. Computed in the vectorised key loop, so the
-/// scalar slot loop does not take the key apart.
+/// Per point of a chunk: its voxel key, whether its x or y quotient was too
+/// close to an integer to trust ([`QuickAxis`]), and `line | local <<
+/// LOCAL_AT`: the line of its super-cell in the direct-mapped cache and the
+/// voxel's index in the super-cell's block. Computed in the vectorised key
+/// loops, so the scalar loops do not take the key apart.
 struct KeyLanes {
     keys: Box<[u64; CHUNK]>,
     close: Box<[u32; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
-    /// The coordinates in f64 (converted once, for the prefix sums) and the
-    /// point's weight (1, or 0 for a point to skip): one 4-lane add each.
-    wide: Box<[[f64; 4]; CHUNK]>,
+    /// The point's x and y cells.
+    cells_x: Box<[u32; CHUNK]>,
+    cells_y: Box<[u32; CHUNK]>,
+    /// The coordinates and the point's weight (1, or 0 for a point to
+    /// skip), for the prefix sums: one 4-lane conversion and add each.
+    quad: Box<[[f32; 4]; CHUNK]>,
 }
 
 impl KeyLanes {
@@ -68,7 +71,9 @@ impl KeyLanes {
             keys: Box::new([0; CHUNK]),
             close: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
-            wide: Box::new([[0.0; 4]; CHUNK]),
+            cells_x: Box::new([0; CHUNK]),
+            cells_y: Box::new([0; CHUNK]),
+            quad: Box::new([[0.0; 4]; CHUNK]),
         }
     }
 }
@@ -94,13 +99,69 @@ fn line_local_of(cell: u32, axis: usize) -> u32 {
 struct Grid {
     origin: [f64; 3],
     voxel: f64,
-    inv_voxel: f64,
     /// Key = (cx << shift[0]) | (cy << shift[1]) | cz, each field as wide as
     /// the grid needs (at least 2 bits, for [`SlotMap`]; at most 21:
     /// [`MAX_CELL`]).
     shift: [u32; 2],
     /// Width of each key field.
     bits: [u32; 3],
+    /// x and y cells in f32 (see [`QuickAxis`]).
+    quick: [QuickAxis; 2],
+}
+
+/// An axis's quotient in f32, eight lanes to an AVX2 register instead of
+/// four: `(x - origin) * inv` with both rounded to f32. It is within
+/// `margin` of Open3D's f64 quotient, so a fraction farther than that from
+/// an integer has Open3D's floor; the others are redone exactly.
+#[derive(Debug, Clone, Copy)]
+struct QuickAxis {
+    origin: f32,
+    inv: f32,
+    margin: f32,
+}
+
+impl QuickAxis {
+    /// For coordinates within `lo..=hi`.
+    fn new(origin: f64, lo: f64, hi: f64, voxel: f64) -> Self {
+        // Rounding to f32 (unit roundoff u) the origin (u|o|), the
+        // difference (u(|x| + |o|)), 1/voxel (u relative) and the product (u
+        // relative) moves the quotient by at most u((3|o| + 2|x|) / voxel +
+        // |q|); Open3D's own f64 rounding adds ~2^-52 |q|. Doubled, to spare
+        // the second-order terms a proof.
+        let u = f64::from(f32::EPSILON) / 2.0;
+        let (x, o) = (lo.abs().max(hi.abs()), origin.abs());
+        let q_max = (x + o) / voxel;
+        let margin = 2.0 * (u * ((3.0 * o + 2.0 * x) / voxel + q_max) + q_max * 2f64.powi(-50));
+        Self {
+            origin: origin as f32,
+            inv: (1.0 / voxel) as f32,
+            // Past 1/2 every fraction is "close": always exact, never wrong.
+            margin: margin.min(0.5) as f32,
+        }
+    }
+
+    /// The cell of `x`, clamped to `0..=MAX_CELL` (NaN to 0), and whether
+    /// it must be redone exactly.
+    #[inline(always)]
+    fn cell(&self, x: f32) -> (u32, bool) {
+        let q = (x - self.origin) * self.inv;
+        // Clamped by selects (a NaN fails both), so the conversion is in
+        // range: a valid point's q already is.
+        let q = if q > 0.0 { q } else { 0.0 };
+        let q = if q < MAX_CELL as f32 {
+            q
+        } else {
+            MAX_CELL as f32
+        };
+        // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
+        let cell: i32 = unsafe { q.to_int_unchecked() };
+        // Exact: q and the integer below it are less than 2 apart.
+        let frac = q - cell as f32;
+        (
+            cell as u32,
+            (frac <= self.margin) | (frac >= 1.0 - self.margin),
+        )
+    }
 }
 
 impl Grid {
@@ -109,12 +170,15 @@ impl Grid {
         let bits: [u32; 3] = std::array::from_fn(|k| {
             (64 - (((f64::from(hi[k]) - origin[k]) / voxel) as u64).leading_zeros()).max(2)
         });
+        let quick = std::array::from_fn(|k| {
+            QuickAxis::new(origin[k], origin[k] + voxel * 0.5, f64::from(hi[k]), voxel)
+        });
         Self {
             origin,
             voxel,
-            inv_voxel: 1.0 / voxel,
             shift: [bits[1] + bits[2], bits[2]],
             bits,
+            quick,
         }
     }
 
@@ -154,63 +218,55 @@ impl Grid {
     }
 
     /// Keys of a chunk of points given as coordinate columns, into
-    /// `keys[..len]`, in loops that vectorise (one per axis, f64 lanes).
-    /// Only valid points must be finite and inside the grid; the others get
+    /// `keys[..len]`, in two loops that vectorise: x and y in f32, eight
+    /// lanes wide; then z, by Open3D's f64 division, and the keys. Only
+    /// valid points must be finite and inside the grid; the others get
     /// garbage keys, which the caller ignores; `valid` (0 or 1 per point)
-    /// becomes the weight lane of `lanes.wide`.
+    /// becomes the weight lane of `lanes.quad`.
     #[inline(always)]
     fn chunk_keys(&self, cols: [&[f32]; 3], valid: &[u8], lanes: &mut KeyLanes) {
         let len = cols[0].len().min(CHUNK);
-        let shifts = [self.shift[0], self.shift[1], 0];
         let KeyLanes {
             keys,
             close,
             line_local,
-            wide,
+            cells_x,
+            cells_y,
+            quad,
         } = lanes;
-        // One pass over the points, all three axes at once: each output is
-        // written once (no read-modify-write per axis).
         let [xs, ys, zs] = cols.map(|c| &c[..len]);
-        let outs = keys[..len]
-            .iter_mut()
+        let outs = (cells_x[..len].iter_mut().zip(&mut cells_y[..len]))
             .zip(&mut close[..len])
             .zip(&mut line_local[..len])
-            .zip(&mut wide[..len]);
+            .zip(&mut quad[..len]);
         let ins = xs.iter().zip(ys).zip(zs.iter().zip(&valid[..len]));
-        for ((((key, near), ll), w), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
-            let (mut k, mut c, mut l) = (0u64, 0u32, 0u32);
-            *w = [f64::from(x), f64::from(y), f64::from(z), f64::from(weight)];
-            for (axis, &v) in w[..3].iter().enumerate() {
-                // q >= 0.5 for a point of the cloud (the origin is half a
-                // voxel below its minimum), so truncation is the floor.
-                // z by Open3D's division itself: depth quantised in 1 mm
-                // steps lands on a 4 mm boundary every fourth raw value, and
-                // the divider runs beside the other lanes' work.
-                let q = if axis == 2 {
-                    (v - self.origin[axis]) / self.voxel
-                } else {
-                    (v - self.origin[axis]) * self.inv_voxel
-                };
-                // Clamped by selects (a NaN fails both), so the conversion
-                // below is in range: a valid point's q already is.
-                let q = if q > 0.0 { q } else { 0.0 };
-                let q = if q < MAX_CELL as f64 {
-                    q
-                } else {
-                    MAX_CELL as f64
-                };
-                // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64
-                // ones; `as` would saturate lane by lane in scalar code.
-                // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
-                let cell: i32 = unsafe { q.to_int_unchecked() };
-                if axis != 2 {
-                    let frac = q - f64::from(cell);
-                    c |= u32::from(frac < CLOSE) | u32::from(frac > 1.0 - CLOSE);
-                }
-                k |= u64::from(cell as u32) << shifts[axis];
-                l |= line_local_of(cell as u32, axis);
-            }
-            (*key, *near, *ll) = (k, c, l);
+        for (((((out_x, out_y), near), ll), four), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
+            let (cx, near_x) = self.quick[0].cell(x);
+            let (cy, near_y) = self.quick[1].cell(y);
+            (*out_x, *out_y) = (cx, cy);
+            *near = u32::from(near_x | near_y);
+            *ll = line_local_of(cx, 0) | line_local_of(cy, 1);
+            *four = [x, y, z, f32::from(weight)];
+        }
+        // z by Open3D's division itself: depth quantised in 1 mm steps lands
+        // on a 4 mm boundary every fourth raw value, too often for a quick
+        // quotient's re-check; the divider runs beside the other work.
+        let outs = keys[..len].iter_mut().zip(&mut line_local[..len]);
+        let ins = cells_x[..len].iter().zip(&cells_y[..len]).zip(zs);
+        for ((key, ll), ((&cx, &cy), &z)) in outs.zip(ins) {
+            let q = (f64::from(z) - self.origin[2]) / self.voxel;
+            let q = if q > 0.0 { q } else { 0.0 };
+            let q = if q < MAX_CELL as f64 {
+                q
+            } else {
+                MAX_CELL as f64
+            };
+            // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64 ones.
+            // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
+            let cz = unsafe { q.to_int_unchecked::<i32>() } as u32;
+            *key =
+                (u64::from(cx) << self.shift[0]) | (u64::from(cy) << self.shift[1]) | u64::from(cz);
+            *ll |= line_local_of(cz, 2);
         }
     }
 
@@ -304,16 +360,18 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// seen a moment ago: a direct-mapped cache of 1024 super-cells (16 KiB, in L1)
 /// answers those, and the table is only probed on a cache miss.
 ///
-/// Points go through three lean loops per chunk (see [`Voxels::add_chunk`]):
+/// Points go through lean loops per chunk (see [`Voxels::add_chunk`]):
 /// over the points, the heads of runs of consecutive same-voxel points
 /// (consecutive pixels mostly share a voxel: a run is about 2.5 points) and
 /// `prefix`, the running sum of every point so far, recorded at each head;
-/// over the runs, a slot per run, with no data-dependent branch but the
-/// cache miss (the slot of a new voxel is a select, and the block entry is
-/// written back either way); and over the runs again, each finished run
-/// adds `prefix` at its end minus `prefix` at its start to its voxel. So the lookup is
-/// paid per run, not per point, and no loop waits on store-to-load
-/// forwarding of a per-point sum or mispredicts a branch per run.
+/// over the runs, the block of each run's super-cell (misses, a few percent,
+/// listed and answered after the loop, so that no call sits in it); over the
+/// runs, a slot per run, with no data-dependent branch (the slot of a new
+/// voxel is a select, and the block entry is written back either way); and
+/// over the runs again, each finished run adds `prefix` at its end minus
+/// `prefix` at its start to its voxel. So the lookup is paid per run, not
+/// per point, and no loop waits on store-to-load forwarding of a per-point
+/// sum or mispredicts a branch per run.
 struct Voxels {
     grid: Grid,
     supers: BlockTable,
@@ -334,22 +392,28 @@ struct Voxels {
     /// current run started.
     prefix: [f64; 4],
     run_start: [f64; 4],
-    /// Per run starting in the current chunk: see [`Head`].
-    heads: Box<[Head; CHUNK]>,
+    /// The runs starting in the current chunk.
+    runs: Box<Runs>,
     lanes: KeyLanes,
 }
 
 /// No voxel key: keys are below 2^63 ([`MAX_CELL`] fields).
 const NO_KEY: u64 = u64::MAX;
 
-/// A run of same-voxel points starting in the current chunk: the chunk
-/// index of its first point, its slot, and the prefix sums before it (where
-/// the previous run ends).
-#[derive(Debug, Clone, Copy)]
-struct Head {
-    at: u32,
-    slot: u32,
-    prefix: [f64; 4],
+/// The runs of same-voxel points starting in the current chunk, by field
+/// (each loop over them touches only the fields it needs).
+struct Runs {
+    /// The chunk index of its first point.
+    at: [u32; CHUNK],
+    /// The prefix sums before it (where the previous run ends).
+    prefix: [[f64; 4]; CHUNK],
+    /// Its super-cell's block, and the voxel's index in the block.
+    block: [u32; CHUNK],
+    local: [u32; CHUNK],
+    /// Its slot.
+    slot: [u32; CHUNK],
+    /// The runs whose super-cell missed the cache.
+    misses: [u32; CHUNK],
 }
 
 impl Voxels {
@@ -366,19 +430,20 @@ impl Voxels {
             prev_slot: 0,
             prefix: [0.0; 4],
             run_start: [0.0; 4],
-            heads: Box::new(
-                [Head {
-                    at: 0,
-                    slot: 0,
-                    prefix: [0.0; 4],
-                }; CHUNK],
-            ),
+            runs: Box::new(Runs {
+                at: [0; CHUNK],
+                prefix: [[0.0; 4]; CHUNK],
+                block: [0; CHUNK],
+                local: [0; CHUNK],
+                slot: [0; CHUNK],
+                misses: [0; CHUNK],
+            }),
             lanes: KeyLanes::new(),
         }
     }
 
     /// The block of super-cell `super_key` on a cache miss (a free function
-    /// of the fields it touches, so the slot loop can hold the key lanes).
+    /// of the fields it touches, so the miss loop can hold the key lanes).
     #[inline(never)]
     fn block_miss(
         supers: &mut BlockTable,
@@ -386,14 +451,14 @@ impl Voxels {
         cache: &mut [(u64, u32); SUPER_CACHE],
         super_key: u64,
         line: usize,
-    ) -> usize {
+    ) -> u32 {
         let fresh = blocks.len() as u32;
         let block = supers.get_or_insert(super_key, fresh);
         if block == fresh {
             blocks.push([0; 64]);
         }
         cache[line] = (super_key + 1, block);
-        block as usize
+        block
     }
 
     /// Add a chunk of at most [`CHUNK`] points, given as coordinate columns;
@@ -403,10 +468,11 @@ impl Voxels {
     /// `slot_of_point`, it receives each point's slot (a skipped point gets
     /// its run's).
     ///
-    /// Three lean loops instead of one heavy one: (1) over the points, run
-    /// heads (a valid point whose voxel differs from the last valid point's)
-    /// and the prefix sums where each run starts; (2) over the runs, a slot
-    /// each; (3) over the runs, each finished run's sum into its voxel.
+    /// Lean loops instead of one heavy one: (1) over the points, run heads
+    /// (a valid point whose voxel differs from the last valid point's) and
+    /// the prefix sums where each run starts; (2) over the runs, the block
+    /// of each one's super-cell; (3) a slot each; (4) each finished run's
+    /// sum into its voxel.
     #[inline(always)]
     fn add_chunk<const ALL_VALID: bool>(
         &mut self,
@@ -418,14 +484,21 @@ impl Voxels {
         self.grid.chunk_keys(cols, valid, &mut self.lanes);
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
-        // Rare: a quotient too close to an integer to trust the multiply
-        // (checked with a reduction that vectorises before any scalar work).
-        let any_close = lanes.close[..len].iter().fold(0, |a, &c| a | c) != 0;
-        for j in (0..len).filter(|_| any_close) {
-            if lanes.close[j] != 0 && (ALL_VALID || valid[j] != 0) {
-                let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
-                lanes.keys[j] = key;
-                lanes.line_local[j] = self.grid.line_local(key);
+        // Rare: a quick quotient too close to an integer to trust, redone
+        // exactly (the flags walked as bit masks, 64 points at a time).
+        for (block, flags) in lanes.close[..len].chunks(64).enumerate() {
+            let mut mask = flags
+                .iter()
+                .enumerate()
+                .fold(0u64, |m, (j, &c)| m | u64::from(c != 0) << j);
+            while mask != 0 {
+                let j = block * 64 + mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if ALL_VALID || valid[j] != 0 {
+                    let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
+                    lanes.keys[j] = key;
+                    lanes.line_local[j] = self.grid.line_local(key);
+                }
             }
         }
         // Room for every point of the chunk being a new voxel; zeroed as
@@ -437,62 +510,68 @@ impl Voxels {
         // (1) Run heads and the prefix sums before them. The two writes are
         // unconditional and only kept (n advanced) at a head; n <= j < CHUNK.
         let (mut last, mut prefix) = (self.last_key, self.prefix);
-        let heads = &mut self.heads;
+        let runs = &mut *self.runs;
         let mut n = 0;
         #[allow(clippy::needless_range_loop)]
         for j in 0..len {
             let is_valid = ALL_VALID || valid[j] != 0;
             let key = self.lanes.keys[j];
-            heads[n % CHUNK] = Head {
-                at: j as u32,
-                slot: 0,
-                prefix,
-            };
+            runs.at[n % CHUNK] = j as u32;
+            runs.prefix[n % CHUNK] = prefix;
             n += usize::from(is_valid & (key != last));
             last = if is_valid { key } else { last };
-            let w = self.lanes.wide[j];
+            let w = self.lanes.quad[j].map(f64::from);
             for k in 0..4 {
                 prefix[k] += w[k];
             }
         }
-        // (2) A slot per run, without data-dependent branches but the
-        // cache miss (a few percent of runs).
+        // (2) The block of each run's super-cell: from the cache, with the
+        // misses (a few percent of runs) listed, then answered from the
+        // table. A miss is a call, which would make a loop around it keep
+        // its state on the stack.
         let lanes = &self.lanes;
         let super_mask = self.grid.super_mask();
-        let mut next = self.next_slot;
-        for head in &mut heads[..n] {
-            let j = head.at as usize;
+        let mut misses = 0;
+        for i in 0..n {
+            let j = runs.at[i] as usize % CHUNK;
             // The super-cell key plus one (0 marks an empty cache line).
             let tagged = (lanes.keys[j] & super_mask) + 1;
             let line_local = lanes.line_local[j];
-            let line = (line_local as usize) % SUPER_CACHE;
-            let (cached, block) = self.cache[line];
-            let block = if cached == tagged {
-                block as usize
-            } else {
-                Self::block_miss(
-                    &mut self.supers,
-                    &mut self.blocks,
-                    &mut self.cache,
-                    tagged - 1,
-                    line,
-                )
-            };
-            let local = (line_local >> LOCAL_AT) as usize & 63;
-            let entry = self.blocks[block][local];
-            let is_new = entry == 0;
-            let slot = if is_new { next } else { entry };
+            let (cached, block) = self.cache[line_local as usize % SUPER_CACHE];
+            runs.block[i] = block;
+            runs.local[i] = (line_local >> LOCAL_AT) & 63;
+            runs.misses[misses] = i as u32;
+            misses += usize::from(cached != tagged);
+        }
+        for &i in &runs.misses[..misses] {
+            let i = i as usize % CHUNK;
+            let j = runs.at[i] as usize % CHUNK;
+            let line = lanes.line_local[j] as usize % SUPER_CACHE;
+            runs.block[i] = Self::block_miss(
+                &mut self.supers,
+                &mut self.blocks,
+                &mut self.cache,
+                lanes.keys[j] & super_mask,
+                line,
+            );
+        }
+        // (3) A slot per run, without a data-dependent branch.
+        let mut next = self.next_slot;
+        for i in 0..n {
+            let entry = &mut self.blocks[runs.block[i] as usize][runs.local[i] as usize % 64];
+            let is_new = *entry == 0;
+            let slot = if is_new { next } else { *entry };
             // Written back even when it was there: the store's address is
             // then known before the load completes, so the next run's
             // lookup need not wait on it (storing only a new voxel's entry,
             // at an address chosen by the load, made the CPU serialise the
             // lookups behind each other's loads).
-            self.blocks[block][local] = slot;
+            *entry = slot;
             next += u32::from(is_new);
-            head.slot = slot;
+            runs.slot[i] = slot;
         }
-        // (3) Each finished run adds the difference of the prefix sums at
-        // its ends. Apart from (2), so that its read-modify-writes do not
+        // (4) Each finished run adds the difference of the prefix sums at
+        // its ends. Apart from (3), so that its read-modify-writes do not
         // stall the slot loop.
         let (mut slot, mut run_start) = (self.prev_slot, self.run_start);
         if let Some(out) = slot_of_point {
@@ -500,19 +579,19 @@ impl Voxels {
             // is the scratch run of leading skipped points: index 0 then).
             let mut from = 0;
             let mut run_slot = slot;
-            for head in &heads[..n] {
-                let to = head.at as usize;
+            for (&at, &head_slot) in runs.at[..n].iter().zip(&runs.slot[..n]) {
+                let to = at as usize;
                 out[from..to].fill(run_slot.saturating_sub(1));
-                (from, run_slot) = (to, head.slot);
+                (from, run_slot) = (to, head_slot);
             }
             out[from..len].fill(run_slot.saturating_sub(1));
         }
-        for head in &heads[..n] {
+        for (&head_prefix, &head_slot) in runs.prefix[..n].iter().zip(&runs.slot[..n]) {
             // Whole lanes at once (element by element, LLVM kept it scalar).
-            let run: [f64; 4] = std::array::from_fn(|k| head.prefix[k] - run_start[k]);
+            let run: [f64; 4] = std::array::from_fn(|k| head_prefix[k] - run_start[k]);
             let total = &mut self.sums[slot as usize];
             *total = std::array::from_fn(|k| total[k] + run[k]);
-            (slot, run_start) = (head.slot, head.prefix);
+            (slot, run_start) = (head_slot, head_prefix);
         }
         (self.last_key, self.prefix) = (last, prefix);
         (self.prev_slot, self.run_start) = (slot, run_start);
@@ -778,6 +857,60 @@ mod tests {
             })
             .collect();
         check_against_reference(&pts, 0.004);
+    }
+
+    /// The quick f32 quotient gives Open3D's f64 floor whenever it does not
+    /// ask for the exact one: on grids from micrometres to kilometres, with
+    /// half the points within a few ulps of a cell boundary. On a depth
+    /// frame's grid it asks for few.
+    #[test]
+    fn quick_cells_are_open3d_floors() {
+        let mut s = 5u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let grids = [
+            (-0.6, 0.6, 0.004),
+            (0.3, 3.0, 0.01),
+            (-50.0, 40.0, 0.05),
+            (1000.0, 1100.0, 0.001),
+            (-1e-3, 1e-3, 1e-5),
+            (-3.0, 5.0, 1e-5), // 800k cells: mostly redone exactly
+        ];
+        for (g, &(lo, hi, voxel)) in grids.iter().enumerate() {
+            let (lo, hi) = (f64::from(lo as f32), f64::from(hi as f32));
+            let origin = lo - voxel * 0.5;
+            let quick = QuickAxis::new(origin, lo, hi, voxel);
+            let cells = ((hi - origin) / voxel).floor();
+            let n = 100_000;
+            let mut redone = 0;
+            for i in 0..n {
+                let x = if i % 2 == 0 {
+                    // A boundary, moved by up to ~1e-7 relative.
+                    let c = (rnd() * cells).floor();
+                    let at = origin + c * voxel;
+                    at + (rnd() - 0.5) * 2e-7 * at.abs().max(voxel) * rnd().powi(4)
+                } else {
+                    lo + rnd() * (hi - lo)
+                };
+                let x = (x as f32).clamp(lo as f32, hi as f32);
+                let want = floor_i64((f64::from(x) - origin) / voxel);
+                let (cell, close) = quick.cell(x);
+                if close {
+                    redone += 1;
+                } else {
+                    assert_eq!(i64::from(cell), want, "grid {g}: x = {x:e}");
+                }
+            }
+            if g == 0 {
+                // Uniform points: the redone share is about 2 * margin.
+                assert!(redone < n / 2 + n / 200, "grid 0 redid {redone} of {n}");
+                assert!(quick.margin < 1e-3, "margin {}", quick.margin);
+            }
+        }
     }
 
     #[test]
