@@ -20,7 +20,7 @@
 //!   run time). On x and y the quotient is taken in f32, eight lanes to an
 //!   AVX2 register: with a bound on its rounding error (`QuickAxis`), a
 //!   fraction farther than that from an integer has Open3D's floor, and the
-//!   few others (about 0.05 % of a depth frame's points) are redone with
+//!   few others (0.03 % of the bench frame's points) are redone with
 //!   Open3D's f64 division. z, whose quantised depths land on cell
 //!   boundaries often, is divided in f64 outright. Either way the cell is
 //!   exactly Open3D's `floor`;
