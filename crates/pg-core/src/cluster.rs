@@ -682,7 +682,7 @@ mod tests {
     fn matches_open3d_loop_on_random_clouds() {
         // Dense random clouds have many border points reachable from two
         // clusters: the label must be the first cluster's, as in Open3D.
-        let mut s = 99u64;
+        let mut rng = crate::TestRng(99);
         for (n, eps, min_points) in [
             (400, 0.06, 4),
             (600, 0.05, 6),
@@ -690,14 +690,7 @@ mod tests {
             (500, 0.04, 3),
         ] {
             let pts: Vec<Point3> = (0..n)
-                .map(|_| {
-                    std::array::from_fn(|_| {
-                        s = s
-                            .wrapping_mul(6364136223846793005)
-                            .wrapping_add(1442695040888963407);
-                        (s >> 40) as f32 / (1u64 << 24) as f32 * 0.5
-                    })
-                })
+                .map(|_| std::array::from_fn(|_| rng.f32() * 0.5))
                 .collect();
             let got = dbscan(&pts, eps, min_points).unwrap();
             assert_eq!(

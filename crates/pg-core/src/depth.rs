@@ -537,13 +537,8 @@ mod tests {
     #[test]
     fn point_bounds_are_exact() {
         let (w, h) = (37u32, 23u32);
-        let mut s = 11u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as u32
-        };
+        let mut rng = crate::TestRng(11);
+        let mut rnd = || (rng.next_u64() >> 33) as u32;
         let raw: Vec<u16> = (0..w * h)
             .map(|_| match rnd() % 10 {
                 0 => 0,

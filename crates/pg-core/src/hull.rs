@@ -630,13 +630,8 @@ mod tests {
 
     #[test]
     fn filter_keeps_the_hull_of_random_clouds() {
-        let mut s = 5u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::TestRng(5);
+        let mut rnd = || rng.f64();
         for n in [64, 100, 1000, 5000, 30000] {
             let disc: Vec<[f64; 2]> = (0..n)
                 .map(|_| {
@@ -668,13 +663,8 @@ mod tests {
     /// (with and without an index list, points near the edges included).
     #[test]
     fn prefilter_keeps_the_hull() {
-        let mut s = 21u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::TestRng(21);
+        let mut rnd = || rng.f64();
         // A tilted plane 0.4-0.9 m in front of the camera.
         let plane = [0.0, -0.766, -0.643, 0.45];
         let frame = plane_frame(&plane).unwrap();

@@ -153,19 +153,7 @@ mod tests {
 
     #[test]
     fn knn_matches_brute_force() {
-        let mut s = 7u64;
-        let pts: Vec<Point3> = (0..700)
-            .map(|_| {
-                let mut c = [0f32; 3];
-                for v in &mut c {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    *v = (s >> 40) as f32 / (1u64 << 24) as f32;
-                }
-                c
-            })
-            .collect();
+        let pts = crate::test_cloud(700, 7, 1.0);
         let tree = KdTree::new(&pts);
         let mut out = Vec::new();
         for q in pts.iter().step_by(17) {

@@ -123,17 +123,35 @@ pub fn check_positive(value: f64, arg: &'static str) -> Result<()> {
 /// Test clouds: `n` points uniform in `[0, scale)^3` from a seeded LCG.
 #[cfg(test)]
 pub(crate) fn test_cloud(n: usize, seed: u64, scale: f32) -> Vec<Point3> {
-    let mut s = seed;
+    let mut rng = TestRng(seed);
     (0..n)
-        .map(|_| {
-            let mut c = [0f32; 3];
-            for v in &mut c {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                *v = ((s >> 40) as f32 / (1u64 << 24) as f32) * scale;
-            }
-            c
-        })
+        .map(|_| std::array::from_fn(|_| rng.f32() * scale))
         .collect()
+}
+
+/// The tests' seeded generator: a 64-bit LCG (Knuth's MMIX constants),
+/// cheap and the same on every platform.
+#[cfg(test)]
+pub(crate) struct TestRng(pub(crate) u64);
+
+#[cfg(test)]
+impl TestRng {
+    /// The next state.
+    pub(crate) fn next_u64(&mut self) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        self.0
+    }
+
+    /// Uniform in [0, 1), from the top 53 bits.
+    pub(crate) fn f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in [0, 1), from the top 24 bits.
+    pub(crate) fn f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
 }

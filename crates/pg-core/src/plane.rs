@@ -809,14 +809,10 @@ mod tests {
     fn refit_recovers_the_plane_through_noise() {
         // Regression: the refit used to be dropped when it had fewer inliers
         // than a slightly tilted hypothesis, leaving planes 0.1-0.6 deg off.
-        let mut s = 3u64;
+        let mut rng = crate::TestRng(3);
         let mut gauss = || {
-            let mut u = || {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-            };
+            // Open on the left (a + 0.5 ulp): ln(a) stays finite.
+            let mut u = || ((rng.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
             let (a, b) = (u(), u());
             (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
         };

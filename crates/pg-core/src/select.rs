@@ -199,13 +199,8 @@ mod tests {
 
     #[test]
     fn matches_brute_force() {
-        let mut s = 99u64;
-        let mut next = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32 * 0.3
-        };
+        let mut rng = crate::TestRng(99);
+        let mut next = || rng.f32() * 0.3;
         let reference: Vec<Point3> = (0..300).map(|_| [next(), next(), next()]).collect();
         let queries: Vec<Point3> = (0..2000)
             .map(|_| [next() * 1.2 - 0.03, next(), next()])

@@ -51,25 +51,36 @@ macro_rules! simd_dispatch {
     };
 }
 
-/// Push `base + b` for every set bit `b` of `mask`, lowest first (the
-/// survivors of a branch-free test, written without a branch per point).
+/// Call `f(b)` for every set bit `b` of `mask`, lowest first (the survivors
+/// of a branch-free test, visited without a branch per point).
 #[inline(always)]
-pub(crate) fn push_bits(out: &mut Vec<u32>, base: u32, mut mask: u64) {
+pub(crate) fn for_each_bit(mut mask: u64, mut f: impl FnMut(u32)) {
     while mask != 0 {
-        out.push(base + mask.trailing_zeros());
+        f(mask.trailing_zeros());
         mask &= mask - 1;
     }
 }
 
-/// Push `base + j` for every `flags[j]` that is set: the flags become one
-/// bit mask (a loop that vectorises), whose set bits are walked.
+/// Up to 64 flags as one bit mask, flag `j` at bit `j` (a loop that
+/// vectorises).
+#[inline(always)]
+pub(crate) fn bit_mask(flags: impl Iterator<Item = bool>) -> u64 {
+    flags
+        .take(64)
+        .enumerate()
+        .fold(0u64, |m, (j, f)| m | u64::from(f) << j)
+}
+
+/// Push `base + b` for every set bit `b` of `mask`, lowest first.
+#[inline(always)]
+pub(crate) fn push_bits(out: &mut Vec<u32>, base: u32, mask: u64) {
+    for_each_bit(mask, |b| out.push(base + b));
+}
+
+/// Push `base + j` for every `flags[j]` that is set.
 #[inline(always)]
 pub(crate) fn push_flagged(out: &mut Vec<u32>, base: u32, flags: &[bool; 64]) {
-    let mask = flags
-        .iter()
-        .enumerate()
-        .fold(0u64, |m, (j, &f)| m | u64::from(f) << j);
-    push_bits(out, base, mask);
+    push_bits(out, base, bit_mask(flags.iter().copied()));
 }
 
 /// Tests set this to run the baseline build of every [`simd_dispatch!`]

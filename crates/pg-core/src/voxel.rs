@@ -36,6 +36,7 @@
 
 use crate::depth::{DepthImage, DepthOptions, Intrinsics, RowScan, ScanBounds};
 use crate::linalg::{floor_i64, fold_mul, MAX_CELL};
+use crate::simd;
 use crate::{PgError, Point3, Result};
 
 /// Down-sampled points and, for each input point, the index of its output point.
@@ -487,19 +488,15 @@ impl Voxels {
         // Rare: a quick quotient too close to an integer to trust, redone
         // exactly (the flags walked as bit masks, 64 points at a time).
         for (block, flags) in lanes.close[..len].chunks(64).enumerate() {
-            let mut mask = flags
-                .iter()
-                .enumerate()
-                .fold(0u64, |m, (j, &c)| m | u64::from(c != 0) << j);
-            while mask != 0 {
-                let j = block * 64 + mask.trailing_zeros() as usize;
-                mask &= mask - 1;
+            let mask = simd::bit_mask(flags.iter().map(|&c| c != 0));
+            simd::for_each_bit(mask, |b| {
+                let j = block * 64 + b as usize;
                 if ALL_VALID || valid[j] != 0 {
                     let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
                     lanes.keys[j] = key;
                     lanes.line_local[j] = self.grid.line_local(key);
                 }
-            }
+            });
         }
         // Room for every point of the chunk being a new voxel; zeroed as
         // needed (amortised), not for the whole cloud up front.
@@ -865,13 +862,8 @@ mod tests {
     /// frame's grid it asks for few.
     #[test]
     fn quick_cells_are_open3d_floors() {
-        let mut s = 5u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::TestRng(5);
+        let mut rnd = || rng.f64();
         let grids = [
             (-0.6, 0.6, 0.004),
             (0.3, 3.0, 0.01),
@@ -915,13 +907,8 @@ mod tests {
 
     #[test]
     fn random_clouds_and_the_wide_grid_fallback() {
-        let mut s = 11u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::TestRng(11);
+        let mut rnd = || rng.f32();
         let cloud: Vec<Point3> = (0..20_000)
             .map(|_| [rnd() - 0.5, rnd() * 0.3, 3.0 + rnd()])
             .collect();
