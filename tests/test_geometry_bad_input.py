@@ -645,12 +645,106 @@ def test_negative_counts_raise_a_pointgrasp_error(call):
         call()
 
 
+# --- found by fuzzing every binding (regressions) ------------------------------------
+
+_TRI = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]], np.float32)
+_POSE = np.eye(4)[None].copy()
+_POSE[0, 2, 3] = 1.0
+_DEPTH4 = np.full((4, 4), 1000, np.uint16)
+
+
+def _scene():
+    return pointgrasp._core.RenderScene([(_TRI, np.array([[0, 1, 2]]))])
+
+
+def _recover(label: int):
+    return lambda: g.recover_objects(
+        _DEPTH4, 4.0, 4.0, 2.0, 2.0, [0.0, -1.0, 0.0, 0.3],
+        np.array([[0.0, 0.0, 1.0]], np.float32), np.array([5], np.uint32),
+        np.array([label], np.int32), coarse_stride=1, radius_m=0.01,
+    )  # fmt: skip
+
+
+FUZZED = [
+    # Python ints beyond 64 bits: pyo3 raised an unnamed OverflowError.
+    case(lambda: g.segment_plane(POINTS, seed=2**64), InvalidInputError, r"`seed`", "seed-2^64"),
+    case(lambda: g.segment_plane(POINTS, seed=10**400), InvalidInputError, r"`seed`.*128 bits", "seed-huge"),
+    case(lambda: g.dbscan(POINTS, 0.1, -(2**70)), InvalidInputError, r"`min_points`", "min-points-neg-huge"),
+    case(depth(stride=2**70), InvalidInputError, r"`stride`", "stride-2^70"),
+    case(lambda: pointgrasp.set_num_threads(2**63), InvalidInputError, r"`n`", "threads-2^63"),
+    case(lambda: pointgrasp._core.farthest_point_sampling(POINTS, -1), InvalidInputError, r"`m`", "fps-m-neg"),
+    case(
+        lambda: pointgrasp._core.farthest_point_sampling(POINTS, 2, start_index=-1),
+        InvalidInputError, r"`start_index`", "fps-start-neg",
+    ),
+    case(lambda: pointgrasp._core.ball_query(POINTS, POINTS, 0.1, -1), InvalidInputError, r"`k`", "ball-k-neg"),
+    # Sizes that allocated gigabytes up front, and aborted when that failed.
+    case(lambda: pointgrasp._core.ball_query(POINTS, POINTS[:1], 0.1, 2**32), InvalidInputError, r"`k`", "ball-k-2^32"),
+    case(
+        lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3), np.float32), [(1, 0.1, 10**12)]),
+        InvalidInputError, r"`k`", "pointnet-k-huge",
+    ),
+    case(
+        lambda: _scene().render(_POSE, np.eye(4), 65536, 65536, 5e4, 5e4, 3.2e4, 3.2e4),
+        InvalidInputError, r"`intrinsics`.*limit", "render-65536^2",
+    ),
+    case(lambda: _scene().render(_POSE, np.eye(4), -1, 48, 50.0, 50.0, 32.0, 24.0), InvalidInputError, r"`width`", "render-width-neg"),
+    case(_recover(2**31 - 2), InvalidInputError, r"`labels`", "recover-label-2^31-2"),
+    case(_recover(2**31 - 1), InvalidInputError, r"`labels`", "recover-label-i32-max"),
+    # Typed extraction raised TypeError instead of the checked message.
+    case(
+        lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3)), [(2, 0.1, 4)]),
+        InvalidInputError, r"`points`.*float32", "pointnet-float64",
+    ),
+    case(
+        lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3), np.float32), [(2, 0.1)]),
+        InvalidInputError, r"`levels`", "pointnet-level-short",
+    ),
+    case(
+        lambda: _scene().shadow_mask(_POSE, np.eye(4), np.ones((48, 64)), 50.0, 50.0, 32.0, 24.0),
+        InvalidInputError, r"`depth_m`.*float32", "shadow-float64",
+    ),
+    # Unbounded work: a budget of 2^63 hypotheses on degenerate points.
+    case(
+        lambda: g.segment_plane(np.zeros((4, 3), np.float32), max_iterations=2**63 - 1),
+        InvalidInputError, r"`max_iterations`", "plane-iterations-2^63",
+    ),
+    case(lambda: g.grasp_object(POINTS, TABLE, iterations=10**9), InvalidInputError, r"`iterations`", "grasp-iterations-1e9"),
+    case(
+        lambda: pointgrasp._core.fit_primitives(POINTS, TABLE, iterations=10**9),
+        InvalidInputError, r"`iterations`", "fit-iterations-1e9",
+    ),
+    # A finite focal length, a huge principal point: an infinite point.
+    case(
+        lambda: g.depth_to_points(np.full((1, 1), 65535, np.uint16), 0.8, 0.8, 0.5, 1e38),
+        InvalidInputError, r"`depth`.*non-finite", "depth-cy-huge",
+    ),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("call", "exc", "pattern"), FUZZED)
+def test_fuzzed_inputs_raise_a_named_pointgrasp_error(call, exc, pattern):
+    with pytest.raises(exc, match=pattern) as info:
+        call()
+    assert isinstance(info.value, PointGraspError)
+
+
+def test_pointnet_levels_may_be_lists():
+    pts = np.random.default_rng(1).normal(size=(1, 8, 3)).astype(np.float32)
+    as_tuples = pointgrasp._core.pointnet_indices(pts, [(2, 0.5, 4)])
+    as_lists = pointgrasp._core.pointnet_indices(pts, [[2, 0.5, 4]])
+    assert as_tuples.keys() == as_lists.keys()
+    for key in as_tuples:
+        np.testing.assert_array_equal(as_tuples[key], as_lists[key])
+
+
 # --- no crash, even on the nastiest input -------------------------------------------
 
 NASTY = textwrap.dedent(
     """
     import numpy as np
     import pointgrasp.geometry as g
+    from pointgrasp import _core
     from pointgrasp.errors import InternalError, PointGraspError
 
     huge = np.array([[3e38, -3e38, 1e38], [-3e38, 3e38, 0], [1, 2, 3], [3e38, 3e38, 3e38], [0, 0, 1e-45]], np.float32)
@@ -673,6 +767,17 @@ NASTY = textwrap.dedent(
         lambda: g.plane_hull(huge, [0, 0, 1, 0], np.array([2**40])),
         lambda: g.euclidean_clusters(np.zeros((1000, 3), np.float32), 1.0, min_size=0, max_size=2**63),
         lambda: g.segment_plane(np.zeros((3, 3), np.float32), max_iterations=10**6, confidence=1.0),
+        # Found by fuzzing: each aborted on a failed multi-gigabyte allocation.
+        lambda: _core.ball_query(huge[:3], huge[:1], 1.0, 10**9),
+        lambda: _core.pointnet_indices(np.zeros((1, 4, 3), np.float32), [(1, 0.1, 10**12)]),
+        lambda: _core.RenderScene([(huge[:3], np.array([[0, 1, 2]]))]).render(
+            np.eye(4)[None], np.eye(4), 20000, 20000, 1.6e4, 1.6e4, 1e4, 1e4
+        ),
+        lambda: g.recover_objects(
+            np.full((4, 4), 1000, np.uint16), 4.0, 4.0, 2.0, 2.0, [0, -1, 0, 0.3],
+            huge[:1], np.array([5], np.uint32), np.array([2**31 - 2], np.int32),
+            coarse_stride=1, radius_m=0.01,
+        ),
     ]
     for i, call in enumerate(calls):
         try:
@@ -692,5 +797,5 @@ def test_nastiest_inputs_do_not_abort_the_interpreter():
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[-1] == "survived", run.stdout + run.stderr
-    assert len(lines) == 18
+    assert len(lines) == 22
     assert not [line for line in lines if "INTERNAL" in line], run.stdout

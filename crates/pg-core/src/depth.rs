@@ -249,6 +249,21 @@ impl<'a> RowScan<'a> {
         (z > 0.0) & (z >= self.min_z) & (z < self.max_z)
     }
 
+    /// Whether a kept depth times a ray slope can overflow f32 (a huge
+    /// `cx` or depth): then the points must be checked for infinities.
+    pub fn may_overflow(&self) -> bool {
+        let max_z = match self.depth {
+            DepthImage::U16(_) => f32::from(u16::MAX) / self.scale,
+            DepthImage::F32(_) => self.max_z.min(f32::MAX),
+        };
+        let slope = self
+            .x_of_u
+            .iter()
+            .chain(&self.y_of_v)
+            .fold(0f32, |m, s| m.max(s.abs()));
+        !(slope * max_z).is_finite()
+    }
+
     /// Flat pixel index of the first pixel of image row `v`.
     #[inline(always)]
     pub fn row_start(&self, v: usize) -> usize {
@@ -476,7 +491,8 @@ impl RowScan<'_> {
 ///
 /// # Errors
 /// [`PgError::Shape`] if the image length is not `width * height`,
-/// [`PgError::InvalidArgument`] for bad intrinsics or options.
+/// [`PgError::InvalidArgument`] for bad intrinsics or options, or a depth
+/// whose point overflows f32.
 pub fn depth_to_points(
     depth: DepthImage<'_>,
     intr: &Intrinsics,
@@ -512,6 +528,12 @@ pub fn depth_to_points(
     unsafe {
         points.set_len(n);
         pixels.set_len(n);
+    }
+    if scan.may_overflow() && crate::check_finite(&points, "depth").is_err() {
+        return Err(PgError::invalid(
+            "depth",
+            "back-projects to non-finite points (depth too large for the ray slopes)",
+        ));
     }
     Ok(PixelCloud { points, pixels })
 }
@@ -675,5 +697,22 @@ mod tests {
         assert!(
             depth_to_points(DepthImage::U16(&[1; 4]), &tiny, &DepthOptions::default()).is_err()
         );
+        // Regression (fuzzing): finite slopes, but a huge cy times the depth
+        // overflowed to an infinite point.
+        let far_centre = Intrinsics::new(1, 1, 0.8, 0.8, 0.5, 1e38).unwrap();
+        assert!(matches!(
+            depth_to_points(
+                DepthImage::U16(&[65535]),
+                &far_centre,
+                &DepthOptions::default()
+            ),
+            Err(PgError::InvalidArgument { arg: "depth", .. })
+        ));
+        // The same slopes with a small depth make a finite point.
+        let near = DepthOptions {
+            depth_scale: 1e38,
+            ..DepthOptions::default()
+        };
+        assert!(depth_to_points(DepthImage::U16(&[1]), &far_centre, &near).is_ok());
     }
 }

@@ -370,9 +370,7 @@ fn ransac_circle(pts: &[Vector2<f64>], opts: &FitOptions) -> Option<(Vector2<f64
 
 fn check(points: &[Point3], need: usize, opts: &FitOptions) -> Result<()> {
     crate::check_positive(opts.threshold, "threshold")?;
-    if opts.iterations == 0 {
-        return Err(PgError::invalid("iterations", "must be >= 1"));
-    }
+    crate::check_iterations(opts.iterations, "iterations")?;
     crate::check_finite(points, "points")?;
     if points.len() < need {
         return Err(PgError::too_few("primitive fit", points.len(), need));
@@ -605,5 +603,23 @@ mod tests {
     #[test]
     fn too_few_points() {
         assert!(fit_sphere(&[[0.0; 3]; 3], &FitOptions::default()).is_err());
+    }
+
+    #[test]
+    fn iteration_budget_is_bounded() {
+        // Regression (fuzzing): 10^9 iterations on a flat patch (no sphere
+        // ever explains it, so the confidence stop never comes) ran for
+        // minutes; 2^63 on identical points forever.
+        let endless = FitOptions {
+            iterations: crate::MAX_RANSAC_ITERATIONS + 1,
+            ..FitOptions::default()
+        };
+        assert!(matches!(
+            fit_sphere(&[[0.5; 3]; 10], &endless),
+            Err(PgError::InvalidArgument {
+                arg: "iterations",
+                ..
+            })
+        ));
     }
 }

@@ -170,6 +170,7 @@ fn check(opts: &GraspOptions) -> Result<()> {
     if opts.max_fit_points < 3 {
         return Err(PgError::invalid("max_fit_points", "must be >= 3"));
     }
+    crate::check_iterations(opts.fit.iterations, "iterations")?;
     for (name, v) in [
         ("min_extent_m", opts.min_extent_m),
         ("max_extent_m", opts.max_extent_m),

@@ -105,6 +105,48 @@ pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
     }
 }
 
+/// Most RANSAC hypotheses one fit may draw ([`plane::segment_plane`],
+/// [`fit`]): a million takes a few seconds on a large cloud; past that a
+/// request is a hang, not a fit (the confidence stop needs 7 · 10^5 draws
+/// for a 1 % plane at 99.9 %, and a few thousand for any real table).
+pub const MAX_RANSAC_ITERATIONS: usize = 1_000_000;
+
+/// Check a RANSAC iteration budget: 1 to [`MAX_RANSAC_ITERATIONS`].
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] naming `arg`.
+pub fn check_iterations(iterations: usize, arg: &'static str) -> Result<()> {
+    if iterations == 0 || iterations > MAX_RANSAC_ITERATIONS {
+        return Err(PgError::invalid(
+            arg,
+            format!("must be in 1..={MAX_RANSAC_ITERATIONS}, got {iterations}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Check cluster labels, one per point: -1 (noise) or a cluster index
+/// below the point count (a clustering of `n` points has at most `n`
+/// clusters); returns the number of clusters the labels name (largest + 1).
+///
+/// # Errors
+/// [`PgError::InvalidArgument`] naming the first bad label.
+pub fn check_labels(labels: &[i32], n_points: usize) -> Result<usize> {
+    let mut count = 0usize;
+    for &label in labels {
+        if label < -1 || label as i64 >= n_points as i64 {
+            return Err(PgError::invalid(
+                "labels",
+                format!(
+                    "must be -1 (noise) or a cluster index below the point count {n_points}, got {label}"
+                ),
+            ));
+        }
+        count = count.max((label + 1) as usize);
+    }
+    Ok(count)
+}
+
 /// Check that a scalar parameter is finite and strictly positive.
 ///
 /// # Errors

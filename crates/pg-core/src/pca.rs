@@ -301,19 +301,7 @@ impl Clusters {
                 labels.len(),
             ));
         }
-        let mut count = 0usize;
-        for &label in labels {
-            if label < -1 || label as i64 >= points.len() as i64 {
-                return Err(PgError::invalid(
-                    "labels",
-                    format!(
-                        "must be -1 (noise) or a cluster index below the point count {}, got {label}",
-                        points.len()
-                    ),
-                ));
-            }
-            count = count.max((label + 1) as usize);
-        }
+        let count = crate::check_labels(labels, points.len())?;
         // offsets[k + 1] counts label k, then the prefix sum turns counts
         // into starts, and filling advances each start to its end.
         let mut offsets = vec![0usize; count + 1];

@@ -516,9 +516,7 @@ fn draw_index(rng: &mut Pcg64, n: usize) -> usize {
 /// hypothesis satisfies the prior.
 pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit> {
     crate::check_positive(opts.distance_threshold, "distance_threshold")?;
-    if opts.max_iterations == 0 {
-        return Err(PgError::invalid("max_iterations", "must be >= 1"));
-    }
+    crate::check_iterations(opts.max_iterations, "max_iterations")?;
     if !(opts.confidence > 0.0 && opts.confidence <= 1.0) {
         return Err(PgError::invalid(
             "confidence",
@@ -803,6 +801,19 @@ mod tests {
         ));
         let line: Vec<Point3> = (0..50).map(|i| [i as f32, 0.0, 0.0]).collect();
         assert!(segment_plane(&line, &PlaneOptions::default()).is_err());
+        // Regression (fuzzing): degenerate points and 2^63 iterations drew
+        // triples forever.
+        let endless = PlaneOptions {
+            max_iterations: usize::MAX / 2,
+            ..PlaneOptions::default()
+        };
+        assert!(matches!(
+            segment_plane(&[[1.0; 3]; 4], &endless),
+            Err(PgError::InvalidArgument {
+                arg: "max_iterations",
+                ..
+            })
+        ));
     }
 
     #[test]

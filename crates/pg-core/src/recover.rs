@@ -135,6 +135,7 @@ pub fn recover_objects(
             labels.len(),
         ));
     }
+    let n_labels = crate::check_labels(labels, n)?;
     if let Some(&bad) = coarse_pixels.iter().find(|&&p| p as usize >= n_pixels) {
         return Err(PgError::invalid(
             "coarse_pixels",
@@ -156,11 +157,6 @@ pub fn recover_objects(
     // Coarse sample index per coarse cell (later samples overwrite earlier).
     let (hc, wc) = (h.div_ceil(s), w.div_ceil(s));
     let mut coarse_at = vec![NONE; hc * wc];
-    let n_labels = labels
-        .iter()
-        .copied()
-        .max()
-        .map_or(0, |m| (m + 1).max(0) as usize);
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_labels];
     for (i, (&pix, &label)) in coarse_pixels.iter().zip(labels).enumerate() {
         let (u, v) = (pix as usize % w, pix as usize / w);
@@ -413,6 +409,16 @@ mod tests {
         let mut o = opts(3);
         o.radius_m = f64::NAN;
         assert!(run(&c.pixels, &labels, plane, &o).is_err());
+        // Regression (fuzzing): a label near i32::MAX sized a label table
+        // of 2^31 entries (an abort) or wrapped to an empty one (a panic).
+        for huge in [i32::MAX, i32::MAX - 1, labels.len() as i32, -2] {
+            let mut lab = labels.clone();
+            lab[0] = huge;
+            assert!(matches!(
+                run(&c.pixels, &lab, plane, &opts(3)),
+                Err(PgError::InvalidArgument { arg: "labels", .. })
+            ));
+        }
         assert!(recover_objects(
             DepthImage::U16(&d[1..]),
             &i,

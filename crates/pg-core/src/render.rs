@@ -48,6 +48,10 @@
 
 use crate::depth::Intrinsics;
 use crate::{PgError, Point3, Result};
+
+/// Largest image [`RenderScene::render`] makes: 2^26 pixels (8192 x 8192),
+/// 2.4 GB of output.
+pub const MAX_RENDER_PIXELS: usize = 1 << 26;
 use parry3d::math::{Isometry, Point, Real, Vector};
 use parry3d::na::{Matrix3, Rotation3, Translation3, UnitQuaternion};
 use parry3d::partitioning::{BvhLeafCost, BvhNode, TraversalAction};
@@ -179,6 +183,17 @@ impl Scene {
     pub fn render(&self, world_from_mesh: &[Pose], camera: &Camera) -> Result<Rendering> {
         let intr = &camera.intrinsics;
         intr.validate()?;
+        if intr.pixel_count() > MAX_RENDER_PIXELS {
+            // 36 bytes of output per pixel: past this it is a typo, and an
+            // allocation that fails aborts the process.
+            return Err(PgError::invalid(
+                "intrinsics",
+                format!(
+                    "image of {}x{} pixels is larger than the {MAX_RENDER_PIXELS}-pixel limit",
+                    intr.width, intr.height
+                ),
+            ));
+        }
         let placed = self.place(world_from_mesh, camera)?;
         let (w, h) = (intr.width as usize, intr.height as usize);
         let n = w * h;
@@ -973,5 +988,14 @@ mod tests {
         assert!(scene
             .shadow_mask(&[IDENTITY], &cam, &[0.0; 64], [0.05, 0.0, 0.0], -1.0)
             .is_err());
+        // Regression (fuzzing): 65536 x 65536 pixels asked for 150 GB, and
+        // the failed allocation aborted the process.
+        assert!(matches!(
+            scene.render(&[IDENTITY], &camera(65536, 65536, 10.0)),
+            Err(PgError::InvalidArgument {
+                arg: "intrinsics",
+                ..
+            })
+        ));
     }
 }

@@ -250,6 +250,11 @@ fn bucketed_fps(points: &[Point3], m: usize, start_index: usize) -> Vec<u32> {
     out
 }
 
+/// Largest ball-query group (PointNet++ uses 16-128 points per group).
+pub const MAX_GROUP: usize = 1 << 16;
+/// Most indices one ball query returns (queries x k): 1 GiB of u32.
+pub const MAX_GROUPED: usize = 1 << 28;
+
 /// For every query, `k` indices into `points` of points strictly closer than
 /// `radius`: the lowest `k` such indices in ascending order, the list padded
 /// by repeating the first one when fewer are in range. A query with no point
@@ -257,7 +262,8 @@ fn bucketed_fps(points: &[Point3], m: usize, start_index: usize) -> Vec<u32> {
 ///
 /// # Errors
 /// [`PgError::TooFewPoints`] for an empty `points`;
-/// [`PgError::InvalidArgument`] for `k == 0`, a non-positive or non-finite
+/// [`PgError::InvalidArgument`] for `k == 0` or above [`MAX_GROUP`], more than
+/// [`MAX_GROUPED`] indices in all, a non-positive or non-finite
 /// radius, or non-finite coordinates.
 pub fn ball_query(
     points: &[Point3],
@@ -270,6 +276,21 @@ pub fn ball_query(
     }
     if k == 0 {
         return Err(PgError::invalid("k", "must be >= 1"));
+    }
+    if k > MAX_GROUP {
+        return Err(PgError::invalid(
+            "k",
+            format!("must be <= {MAX_GROUP} (points per group), got {k}"),
+        ));
+    }
+    if queries.len().saturating_mul(k) > MAX_GROUPED {
+        return Err(PgError::invalid(
+            "k",
+            format!(
+                "{} queries x {k} exceed the {MAX_GROUPED} indices one call returns",
+                queries.len()
+            ),
+        ));
     }
     crate::check_positive(radius, "radius")?;
     crate::check_finite(queries, "queries")?;
@@ -678,6 +699,24 @@ mod tests {
             chosen.push(best.1);
         }
         chosen.into_iter().map(|i| i as u32).collect()
+    }
+
+    #[test]
+    fn ball_query_rejects_groups_too_large_to_allocate() {
+        // Regression (fuzzing): k = 2^32 allocated 16 GB up front and aborted.
+        let pts = cloud(10, 1);
+        for k in [MAX_GROUP + 1, 1 << 32, usize::MAX] {
+            assert!(matches!(
+                ball_query(&pts, &pts[..1], 0.1, k),
+                Err(PgError::InvalidArgument { arg: "k", .. })
+            ));
+        }
+        let many = vec![[0.0f32; 3]; MAX_GROUPED / MAX_GROUP + 1];
+        assert!(ball_query(&pts, &many, 0.1, MAX_GROUP).is_err());
+        assert_eq!(
+            ball_query(&pts, &pts[..1], 0.1, MAX_GROUP).unwrap().len(),
+            MAX_GROUP
+        );
     }
 
     #[test]

@@ -98,6 +98,31 @@ pub fn points<'py>(obj: &Bound<'py, PyAny>, name: &'static str) -> PyResult<Poin
     ))
 }
 
+/// A C-contiguous float32 array of `D`'s dimensions, borrowed without a
+/// copy (`shape` is the expected shape, for the message); any other
+/// dtype, ndim or layout raises `InvalidInputError` naming the argument.
+pub fn f32_array<'py, D: numpy::ndarray::Dimension>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    shape: &str,
+) -> PyResult<numpy::PyReadonlyArray<'py, f32, D>> {
+    let arr = untyped(obj, name)?;
+    let is_f32 = arr.dtype().is_equiv_to(&numpy::dtype::<f32>(obj.py()));
+    if D::NDIM != Some(arr.ndim()) || !is_f32 {
+        return Err(invalid(
+            name,
+            format!("expected float32 of shape {shape}, got {}", describe(arr)),
+        ));
+    }
+    if !arr.is_c_contiguous() {
+        return Err(invalid(
+            name,
+            "array must be C-contiguous (use np.ascontiguousarray)",
+        ));
+    }
+    obj.extract()
+}
+
 /// Accept a 1-D array of `len` floats (any float dtype) or a sequence.
 pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; N]> {
     let v: Vec<f64> = if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f64>>() {

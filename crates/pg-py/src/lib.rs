@@ -39,13 +39,41 @@ const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
 /// A second keeps them across frames and still trims an idle process.
 const PURGE_DELAY_MS: std::os::raw::c_long = 1000;
 
-/// A non-negative integer argument: Python ints are signed, so a negative value
-/// must become an error naming the argument, not an OverflowError.
-fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
+/// A Python int argument of any size (`#[pyo3(from_py_with = int_arg)]`),
+/// saturated to `i128`'s range. pyo3's own conversion of an out-of-range
+/// int raises an `OverflowError`, which is not a `ValueError` and does not
+/// name the argument; [`count`] rejects the saturated value instead.
+pub(crate) fn int_arg(obj: &Bound<'_, PyAny>) -> PyResult<i128> {
+    match obj.extract::<i128>() {
+        Ok(v) => Ok(v),
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
+            Ok(if obj.gt(0)? { i128::MAX } else { i128::MIN })
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// [`int_arg`] for an optional argument (`None` stays `None`).
+fn opt_int_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<i128>> {
+    if obj.is_none() {
+        Ok(None)
+    } else {
+        int_arg(obj).map(Some)
+    }
+}
+
+/// A non-negative integer argument in `T`'s range, or an error naming the
+/// argument (Python ints are signed and unbounded).
+pub(crate) fn count<T: TryFrom<i128>>(value: i128, name: &str) -> PyResult<T> {
     T::try_from(value).map_err(|_| {
+        let shown = if value == i128::MAX || value == i128::MIN {
+            "an int beyond 128 bits".to_string()
+        } else {
+            value.to_string()
+        };
         invalid(
             name,
-            format!("must be a non-negative integer in range, got {value}"),
+            format!("must be a non-negative integer in range, got {shown}"),
         )
     })
 }
@@ -54,7 +82,7 @@ fn count<T: TryFrom<i64>>(value: i64, name: &str) -> PyResult<T> {
 const PLANE_PARALLEL_MIN_POINTS: usize = 250_000;
 
 /// Upper bound for `set_num_threads`: beyond this it is a typo, not a machine.
-const MAX_THREADS: i64 = 1024;
+const MAX_THREADS: usize = 1024;
 
 static POOL: Mutex<Option<Arc<rayon::ThreadPool>>> = Mutex::new(None);
 
@@ -136,14 +164,15 @@ fn run_on<T: Send>(
 /// Set the number of worker threads the core uses (>= 1). Results do not
 /// depend on it; only speed does.
 #[pyfunction]
-fn set_num_threads(n: i64) -> PyResult<()> {
+fn set_num_threads(#[pyo3(from_py_with = int_arg)] n: i128) -> PyResult<()> {
+    let n: usize = count(n, "n")?;
     if !(1..=MAX_THREADS).contains(&n) {
         return Err(invalid(
             "n",
             format!("must be in 1..={MAX_THREADS}, got {n}"),
         ));
     }
-    let p = build_pool(count(n, "n")?)?;
+    let p = build_pool(n)?;
     *POOL
         .lock()
         .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
@@ -246,8 +275,8 @@ struct DepthArgs {
     depth_scale: f64,
     /// min_depth_m, max_depth_m.
     range_m: [f64; 2],
-    border_px: i64,
-    stride: i64,
+    border_px: i128,
+    stride: i128,
 }
 
 impl DepthArgs {
@@ -289,8 +318,8 @@ fn depth_to_points<'py>(
     depth_scale: f64,
     min_depth_m: f64,
     max_depth_m: f64,
-    border_px: i64,
-    stride: i64,
+    #[pyo3(from_py_with = int_arg)] border_px: i128,
+    #[pyo3(from_py_with = int_arg)] stride: i128,
 ) -> PyResult<PointsAndIndices<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
     let image = buf.image()?;
@@ -331,8 +360,8 @@ fn depth_to_voxels<'py>(
     depth_scale: f64,
     min_depth_m: f64,
     max_depth_m: f64,
-    border_px: i64,
-    stride: i64,
+    #[pyo3(from_py_with = int_arg)] border_px: i128,
+    #[pyo3(from_py_with = int_arg)] stride: i128,
     pixel_map: bool,
 ) -> PyResult<PointsAndPixelMap<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
@@ -376,6 +405,7 @@ fn voxel_down_sample<'py>(
 
 /// Seeded RANSAC plane segmentation. Returns `(plane (4,) float64 [a, b, c, d]
 /// with a unit normal facing the viewpoint, inliers (K,) uint32, iterations)`.
+/// `max_iterations` is at most 1,000,000.
 #[pyfunction]
 #[pyo3(signature = (points, *, distance_threshold=0.01, max_iterations=1000, confidence=0.999, seed=0, prior_normal=None, max_angle_deg=20.0, viewpoint=None))]
 #[allow(clippy::too_many_arguments)]
@@ -383,9 +413,9 @@ fn segment_plane<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     distance_threshold: f64,
-    max_iterations: i64,
+    #[pyo3(from_py_with = int_arg)] max_iterations: i128,
     confidence: f64,
-    seed: i64,
+    #[pyo3(from_py_with = int_arg)] seed: i128,
     prior_normal: Option<&Bound<'py, PyAny>>,
     max_angle_deg: f64,
     viewpoint: Option<&Bound<'py, PyAny>>,
@@ -521,7 +551,7 @@ fn dbscan<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     eps: f64,
-    min_points: i64,
+    #[pyo3(from_py_with = int_arg)] min_points: i128,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
@@ -538,7 +568,7 @@ fn euclidean_clusters<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     eps: f64,
-    min_size: i64,
+    #[pyo3(from_py_with = int_arg)] min_size: i128,
     max_size: Option<i128>,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
@@ -566,7 +596,7 @@ fn euclidean_clusters<'py>(
 fn statistical_outlier_removal<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    nb_neighbors: i64,
+    #[pyo3(from_py_with = int_arg)] nb_neighbors: i128,
     std_ratio: f64,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let p = arrays::points(points, "points")?;
@@ -727,8 +757,8 @@ fn fit_primitives<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
-    seed: i64,
-    iterations: i64,
+    #[pyo3(from_py_with = int_arg)] seed: i128,
+    #[pyo3(from_py_with = int_arg)] iterations: i128,
     threshold: f64,
 ) -> PyResult<Bound<'py, pyo3::types::PyList>> {
     use pg_core::fit::{
@@ -749,12 +779,7 @@ fn fit_primitives<'py>(
         pg_core::hull::plane_frame(&plane)?;
         pg_core::check_positive(threshold, "threshold")?;
         pg_core::check_finite(pts, "points")?;
-        if iterations == 0 {
-            return Err(pg_core::PgError::InvalidArgument {
-                arg: "iterations",
-                msg: "must be >= 1".into(),
-            });
-        }
+        pg_core::check_iterations(iterations, "iterations")?;
         Ok([
             fit_sphere(pts, &opts),
             fit_upright_cylinder(pts, &plane, &opts),
@@ -844,18 +869,18 @@ fn recover_objects<'py>(
     coarse_points: &Bound<'py, PyAny>,
     coarse_pixels: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
-    coarse_stride: i64,
+    #[pyo3(from_py_with = int_arg)] coarse_stride: i128,
     radius_m: f64,
     depth_scale: f64,
     min_depth_m: f64,
     max_depth_m: f64,
-    border_px: i64,
-    stride: i64,
+    #[pyo3(from_py_with = int_arg)] border_px: i128,
+    #[pyo3(from_py_with = int_arg)] stride: i128,
     min_height_m: f64,
     noise_sigmas: f64,
     sigma_per_m2: f64,
     max_height_m: f64,
-    min_object_points: i64,
+    #[pyo3(from_py_with = int_arg)] min_object_points: i128,
 ) -> PyResult<Recovered<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
     let image = buf.image()?;
@@ -913,18 +938,18 @@ fn grasp_object<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
-    max_fit_points: Option<i64>,
-    outlier_neighbours: Option<i64>,
+    #[pyo3(from_py_with = opt_int_arg)] max_fit_points: Option<i128>,
+    #[pyo3(from_py_with = opt_int_arg)] outlier_neighbours: Option<i128>,
     outlier_std_ratio: Option<f64>,
-    min_kept_points: Option<i64>,
+    #[pyo3(from_py_with = opt_int_arg)] min_kept_points: Option<i128>,
     footprint_trim: Option<f64>,
     min_extent_m: Option<f64>,
     max_extent_m: Option<f64>,
     min_height_m: Option<f64>,
     noise_sigmas: Option<f64>,
     sigma_per_m2: Option<f64>,
-    seed: Option<i64>,
-    iterations: Option<i64>,
+    #[pyo3(from_py_with = opt_int_arg)] seed: Option<i128>,
+    #[pyo3(from_py_with = opt_int_arg)] iterations: Option<i128>,
     threshold: Option<f64>,
     min_inlier_fraction: Option<f64>,
     simpler_shape_tolerance: Option<f64>,
@@ -938,7 +963,7 @@ fn grasp_object<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let d = GraspOptions::default();
-    let int = |v: Option<i64>, default: usize, name: &str| -> PyResult<usize> {
+    let int = |v: Option<i128>, default: usize, name: &str| -> PyResult<usize> {
         v.map_or(Ok(default), |v| count(v, name))
     };
     let opts = GraspOptions {

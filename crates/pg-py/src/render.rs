@@ -97,13 +97,17 @@ impl RenderScene {
         py: Python<'py>,
         world_from_mesh: &Bound<'py, PyAny>,
         camera_from_world: &Bound<'py, PyAny>,
-        width: u32,
-        height: u32,
+        #[pyo3(from_py_with = crate::int_arg)] width: i128,
+        #[pyo3(from_py_with = crate::int_arg)] height: i128,
         fx: f64,
         fy: f64,
         cx: f64,
         cy: f64,
     ) -> PyResult<RenderOut<'py>> {
+        let (width, height) = (
+            crate::count(width, "width")?,
+            crate::count(height, "height")?,
+        );
         let poses = pose_stack(world_from_mesh, "world_from_mesh")?;
         let camera = Camera {
             intrinsics: Intrinsics {
@@ -139,7 +143,7 @@ impl RenderScene {
         py: Python<'py>,
         world_from_mesh: &Bound<'py, PyAny>,
         camera_from_world: &Bound<'py, PyAny>,
-        depth_m: PyReadonlyArray2<'py, f32>,
+        depth_m: &Bound<'py, PyAny>,
         fx: f64,
         fy: f64,
         cx: f64,
@@ -147,6 +151,7 @@ impl RenderScene {
         centre_cam: Option<&Bound<'py, PyAny>>,
         tolerance_m: f64,
     ) -> PyResult<Bound<'py, PyArray2<bool>>> {
+        let depth_m = arrays::f32_array::<numpy::Ix2>(depth_m, "depth_m", "(H, W)")?;
         let poses = pose_stack(world_from_mesh, "world_from_mesh")?;
         let (h, w) = (depth_m.shape()[0], depth_m.shape()[1]);
         let width = u32::try_from(w).map_err(|_| invalid("depth_m", "image too wide"))?;

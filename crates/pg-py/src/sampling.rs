@@ -8,8 +8,8 @@
 
 use crate::arrays;
 use crate::errors::invalid;
-use crate::run;
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
+use crate::{count, int_arg, run};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -28,9 +28,10 @@ fn to_i64(v: Vec<u32>) -> Vec<i64> {
 fn farthest_point_sampling<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    m: usize,
-    start_index: usize,
+    #[pyo3(from_py_with = int_arg)] m: i128,
+    #[pyo3(from_py_with = int_arg)] start_index: i128,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let (m, start_index) = (count(m, "m")?, count(start_index, "start_index")?);
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let idx = run(py, || {
@@ -42,15 +43,17 @@ fn farthest_point_sampling<'py>(
 /// Ball query: (Q, k) int64 indices into `points` (N, 3) for each of
 /// `queries` (Q, 3): the lowest `k` indices of points strictly within
 /// `radius_m`, ascending, padded by repeating the first; a query with no
-/// point in range gets its nearest point.
+/// point in range gets its nearest point. `k` is at most 65536, and
+/// `Q * k` at most 2^28.
 #[pyfunction]
 fn ball_query<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     queries: &Bound<'py, PyAny>,
     radius_m: f64,
-    k: usize,
+    #[pyo3(from_py_with = int_arg)] k: i128,
 ) -> PyResult<Bound<'py, PyArray2<i64>>> {
+    let k: usize = count(k, "k")?;
     let p = arrays::points(points, "points")?;
     let q = arrays::points(queries, "queries")?;
     let (pts, qs) = (p.as_slice("points")?, q.as_slice("queries")?);
@@ -106,9 +109,10 @@ fn nearest_neighbour<'py>(
 #[pyfunction]
 fn pointnet_indices<'py>(
     py: Python<'py>,
-    points: PyReadonlyArray3<'py, f32>,
-    levels: Vec<(usize, f64, usize)>,
+    points: &Bound<'py, PyAny>,
+    levels: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let points = arrays::f32_array::<numpy::Ix3>(points, "points", "(B, N, 3)")?;
     let shape = points.shape().to_vec();
     if shape[2] != 3 {
         return Err(invalid(
@@ -125,10 +129,7 @@ fn pointnet_indices<'py>(
     let all = pg_core::as_points(flat, "points").map_err(crate::errors::to_py)?;
     let (b, n) = (shape[0], shape[1]);
     let objects: Vec<&[pg_core::Point3]> = (0..b).map(|i| &all[i * n..(i + 1) * n]).collect();
-    let lv: Vec<pg_core::sampling::Level> = levels
-        .iter()
-        .map(|&(m, radius, k)| pg_core::sampling::Level { m, radius, k })
-        .collect();
+    let lv = level_list(levels)?;
     let out = run(py, || pg_core::sampling::pointnet_indices(&objects, &lv))?;
     let d = PyDict::new(py);
     let mut sizes = vec![n];
@@ -168,6 +169,49 @@ fn pointnet_indices<'py>(
         )?;
     }
     Ok(d)
+}
+
+/// `levels`: a sequence of `(m, radius, k)` (tuples or lists).
+fn level_list(levels: &Bound<'_, PyAny>) -> PyResult<Vec<pg_core::sampling::Level>> {
+    let bad = |what: String| {
+        invalid(
+            "levels",
+            format!("expected a sequence of (m, radius, k), {what}"),
+        )
+    };
+    let items: Vec<Bound<'_, PyAny>> = levels
+        .try_iter()
+        .map_err(|_| {
+            bad(format!(
+                "got {}",
+                levels
+                    .get_type()
+                    .name()
+                    .map_or("?".into(), |n| n.to_string())
+            ))
+        })?
+        .collect::<PyResult<_>>()?;
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, item)| {
+            let fields: Vec<Bound<'_, PyAny>> = item
+                .try_iter()
+                .and_then(|it| it.collect::<PyResult<_>>())
+                .map_err(|_| bad(format!("level {i} is not a sequence")))?;
+            let [m, radius, k] = fields.as_slice() else {
+                return Err(bad(format!("level {i} has {} entries", fields.len())));
+            };
+            let radius: f64 = radius
+                .extract()
+                .map_err(|_| bad(format!("level {i}: radius is not a number")))?;
+            Ok(pg_core::sampling::Level {
+                m: count(int_arg(m)?, &format!("levels[{i}].m"))?,
+                radius,
+                k: count(int_arg(k)?, &format!("levels[{i}].k"))?,
+            })
+        })
+        .collect()
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
