@@ -682,7 +682,7 @@ FUZZED = [
     case(lambda: pointgrasp._core.ball_query(POINTS, POINTS[:1], 0.1, 2**32), InvalidInputError, r"`k`", "ball-k-2^32"),
     case(
         lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3), np.float32), [(1, 0.1, 10**12)]),
-        InvalidInputError, r"`k`", "pointnet-k-huge",
+        InvalidInputError, r"`levels`", "pointnet-k-huge",
     ),
     case(
         lambda: _scene().render(_POSE, np.eye(4), 65536, 65536, 5e4, 5e4, 3.2e4, 3.2e4),
@@ -691,6 +691,16 @@ FUZZED = [
     case(lambda: _scene().render(_POSE, np.eye(4), -1, 48, 50.0, 50.0, 32.0, 24.0), InvalidInputError, r"`width`", "render-width-neg"),
     case(_recover(2**31 - 2), InvalidInputError, r"`labels`", "recover-label-2^31-2"),
     case(_recover(2**31 - 1), InvalidInputError, r"`labels`", "recover-label-i32-max"),
+    case(
+        lambda: pointgrasp._core.pointnet_indices(np.zeros((8, 64, 3), np.float32), [(64, 0.1, 65536)] * 16),
+        InvalidInputError, r"`levels`.*exceed", "pointnet-batch-huge",
+    ),
+    case(
+        lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 64, 3), np.float32), [(8, 0.1, 4)] * 5000),
+        InvalidInputError, r"`levels`", "pointnet-5000-levels",
+    ),
+    case(lambda: g.statistical_outlier_removal(POINTS, 2**31 - 1, 1.0), InvalidInputError, r"`nb_neighbors`", "sor-k-huge"),
+    case(lambda: pointgrasp.set_num_threads(1024), InvalidInputError, r"`n`.*per core", "threads-1024"),
     # Typed extraction raised TypeError instead of the checked message.
     case(
         lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3)), [(2, 0.1, 4)]),

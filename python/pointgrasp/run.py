@@ -380,7 +380,10 @@ def _positive_int(text: str) -> int:
 def _set_threads(n: int) -> None:
     import pointgrasp
 
-    pointgrasp.set_num_threads(n)  # raises InvalidInputError naming `n` when < 1
+    try:
+        pointgrasp.set_num_threads(n)
+    except ValueError as e:  # more than four threads per core
+        raise SystemExit(f"error: --threads: {e}") from None
 
 
 def _run_cmd(args: argparse.Namespace) -> int:

@@ -17,18 +17,26 @@ use crate::kdtree::KdTree;
 use crate::{PgError, Point3, Result};
 use rayon::prelude::*;
 
+/// Most neighbours per point (Open3D's examples use 20-50): the queries cost
+/// O(N k log k), so k near N made a 30,000-point cloud take half a minute.
+pub const MAX_NEIGHBOURS: usize = 512;
+
 /// Indices (ascending) of the points kept.
 ///
 /// # Errors
-/// [`PgError::InvalidArgument`] for `k == 0`, a negative or non-finite ratio,
+/// [`PgError::InvalidArgument`] for `k` not in 1..=[`MAX_NEIGHBOURS`], a
+/// negative or non-finite ratio,
 /// or non-finite points.
 pub fn statistical_outlier_removal(
     points: &[Point3],
     k: usize,
     std_ratio: f64,
 ) -> Result<Vec<u32>> {
-    if k == 0 {
-        return Err(PgError::invalid("nb_neighbors", "must be >= 1"));
+    if k == 0 || k > MAX_NEIGHBOURS {
+        return Err(PgError::invalid(
+            "nb_neighbors",
+            format!("must be in 1..={MAX_NEIGHBOURS}, got {k}"),
+        ));
     }
     if !(std_ratio.is_finite() && std_ratio >= 0.0) {
         return Err(PgError::invalid(
@@ -85,6 +93,15 @@ mod tests {
         assert_eq!(kept.len(), 100);
         assert!(!kept.contains(&100));
         assert!(statistical_outlier_removal(&pts, 0, 2.0).is_err());
+        // Regression (fuzzing): k near N on 30,000 points ran half a minute.
+        assert!(statistical_outlier_removal(&pts, MAX_NEIGHBOURS, 2.0).is_ok());
+        assert!(matches!(
+            statistical_outlier_removal(&pts, MAX_NEIGHBOURS + 1, 2.0),
+            Err(PgError::InvalidArgument {
+                arg: "nb_neighbors",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -254,6 +254,9 @@ fn bucketed_fps(points: &[Point3], m: usize, start_index: usize) -> Vec<u32> {
 pub const MAX_GROUP: usize = 1 << 16;
 /// Most indices one ball query returns (queries x k): 1 GiB of u32.
 pub const MAX_GROUPED: usize = 1 << 28;
+/// Most set-abstraction levels of one [`pointnet_indices`] call (PointNet++
+/// has 2-4).
+pub const MAX_LEVELS: usize = 16;
 
 /// For every query, `k` indices into `points` of points strictly closer than
 /// `radius`: the lowest `k` such indices in ascending order, the list padded
@@ -459,10 +462,30 @@ pub struct LevelIndices {
 /// objects: exactly what calling them one by one gives.
 ///
 /// # Errors
-/// As the three functions; also [`PgError::InvalidArgument`] for no levels.
+/// As the three functions; also [`PgError::InvalidArgument`] for no levels,
+/// more than [`MAX_LEVELS`], or more than [`MAX_GROUPED`] group indices
+/// over all objects and levels.
 pub fn pointnet_indices(objects: &[&[Point3]], levels: &[Level]) -> Result<Vec<LevelIndices>> {
-    if levels.is_empty() {
-        return Err(PgError::invalid("levels", "need at least one level"));
+    if levels.is_empty() || levels.len() > MAX_LEVELS {
+        return Err(PgError::invalid(
+            "levels",
+            format!("need 1 to {MAX_LEVELS} levels, got {}", levels.len()),
+        ));
+    }
+    // The whole batch's groups are allocated at once (and then copied to
+    // numpy): bound their total, not only each ball query's.
+    let grouped = levels
+        .iter()
+        .fold(0usize, |t, l| t.saturating_add(l.m.saturating_mul(l.k)))
+        .saturating_mul(objects.len());
+    if grouped > MAX_GROUPED {
+        return Err(PgError::invalid(
+            "levels",
+            format!(
+                "{} objects x sum(m x k) = {grouped} group indices exceed the {MAX_GROUPED} one call returns",
+                objects.len()
+            ),
+        ));
     }
     objects
         .par_iter()
@@ -717,6 +740,33 @@ mod tests {
             ball_query(&pts, &pts[..1], 0.1, MAX_GROUP).unwrap().len(),
             MAX_GROUP
         );
+    }
+
+    #[test]
+    fn pointnet_indices_bounds_the_whole_batch() {
+        // Regression (fuzzing): 8 objects x 8192 groups x 32768 passed each
+        // ball query's bound but not the batch's, and the allocation aborted.
+        let pts = cloud(64, 2);
+        let batch: Vec<&[Point3]> = vec![&pts; 8];
+        let wide = Level {
+            m: 64,
+            radius: 0.1,
+            k: MAX_GROUP,
+        };
+        assert!(pointnet_indices(&batch[..1], &[wide]).is_ok());
+        // 8 x 16 x 64 x 2^16 = 2^29 indices.
+        assert!(matches!(
+            pointnet_indices(&batch, &[wide; MAX_LEVELS]),
+            Err(PgError::InvalidArgument { arg: "levels", .. })
+        ));
+        let level = Level {
+            m: 16,
+            radius: 0.1,
+            k: 4,
+        };
+        assert!(pointnet_indices(&batch, &vec![level; MAX_LEVELS]).is_ok());
+        assert!(pointnet_indices(&batch, &vec![level; MAX_LEVELS + 1]).is_err());
+        assert!(pointnet_indices(&batch, &[]).is_err());
     }
 
     #[test]

@@ -81,8 +81,14 @@ pub(crate) fn count<T: TryFrom<i128>>(value: i128, name: &str) -> PyResult<T> {
 /// Clouds smaller than this are segmented on the calling thread.
 const PLANE_PARALLEL_MIN_POINTS: usize = 250_000;
 
-/// Upper bound for `set_num_threads`: beyond this it is a typo, not a machine.
-const MAX_THREADS: usize = 1024;
+/// Upper bound for `set_num_threads`: four threads per core (past that more
+/// threads only add contention), and never past 1024. Each thread reserves
+/// tens of megabytes of address space, so an unbounded count aborted the
+/// process under an address-space limit (`ulimit -v`) instead of raising.
+fn max_threads() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    (4 * cores).min(1024)
+}
 
 static POOL: Mutex<Option<Arc<rayon::ThreadPool>>> = Mutex::new(None);
 
@@ -166,10 +172,11 @@ fn run_on<T: Send>(
 #[pyfunction]
 fn set_num_threads(#[pyo3(from_py_with = int_arg)] n: i128) -> PyResult<()> {
     let n: usize = count(n, "n")?;
-    if !(1..=MAX_THREADS).contains(&n) {
+    let max = max_threads();
+    if !(1..=max).contains(&n) {
         return Err(invalid(
             "n",
-            format!("must be in 1..={MAX_THREADS}, got {n}"),
+            format!("must be in 1..={max} (four per core), got {n}"),
         ));
     }
     let p = build_pool(n)?;
