@@ -201,12 +201,15 @@ impl<'a> KdTree<'a> {
         let rd = off[0] + off[1] + off[2];
         if k <= SORTED_MAX_K {
             out.resize(k, NONE);
-            Search {
+            let mut search = Search {
                 tree: self,
                 q,
-                best: Sorted(out),
-            }
-            .run(0, off, rd);
+                best: Sorted { v: out, len: 0 },
+            };
+            search.run(0, off, rd);
+            // Every point is offered until k are held (a cell is skipped
+            // only against a real k-th best), and k <= N: all k are real.
+            debug_assert_eq!(search.best.len, k);
         } else {
             out.reserve(k);
             Search {
@@ -229,24 +232,32 @@ trait Best {
     fn offer(&mut self, c: Cand);
 }
 
-/// Small k: sorted, `NONE`-filled to length k.
-struct Sorted<'v>(&'v mut [Cand]);
+/// Small k: sorted, `NONE`-filled to length k, the first `len` real.
+struct Sorted<'v> {
+    v: &'v mut [Cand],
+    len: usize,
+}
 
 impl Best for Sorted<'_> {
     #[inline(always)]
     fn worst(&self) -> Cand {
-        self.0[self.0.len() - 1]
+        self.v[self.v.len() - 1]
     }
 
     #[inline(always)]
     fn offer(&mut self, c: Cand) {
-        let b = &mut *self.0;
-        let mut at = b.len() - 1;
-        if !before(c, b[at]) {
+        let b = &mut *self.v;
+        // While filling, the new one goes in at `len` (the NONEs after it
+        // need no shifting); then in place of the k-th best.
+        let mut at = self.len.min(b.len() - 1);
+        // Most candidates are farther than the k-th best: one compare.
+        if c.0 > b[at].0 || !before(c, b[at]) {
             return;
         }
+        self.len = (self.len + 1).min(b.len());
         // Shift from the end (k is small): no memmove call per candidate.
-        while at > 0 && before(c, b[at - 1]) {
+        // Short-circuit: a nearer one is shifted past on one compare.
+        while at > 0 && (c.0 < b[at - 1].0 || (c.0 == b[at - 1].0 && c.1 < b[at - 1].1)) {
             b[at] = b[at - 1];
             at -= 1;
         }
@@ -368,9 +379,11 @@ impl<B: Best> Search<'_, '_, B> {
                     std::mem::swap(&mut near, &mut far);
                     std::mem::swap(&mut near_off, &mut far_off);
                 }
-                if self.admits(near, rd) {
-                    self.run(near, near_off, rd);
-                }
+                // The near child's box is this cell's distance away, which
+                // was admitted just before (nothing was offered since), so
+                // it is entered without a check (at worst one extra visit
+                // when the admission was an exact tie).
+                self.run(near, near_off, rd);
                 if self.admits(far, far_rd) {
                     self.run(far, far_off, far_rd);
                 }
