@@ -671,6 +671,9 @@ FUZZED = [
     case(lambda: g.segment_plane(POINTS, seed=10**400), InvalidInputError, r"`seed`.*128 bits", "seed-huge"),
     case(lambda: g.dbscan(POINTS, 0.1, -(2**70)), InvalidInputError, r"`min_points`", "min-points-neg-huge"),
     case(depth(stride=2**70), InvalidInputError, r"`stride`", "stride-2^70"),
+    # ...and beyond a double, as a float argument.
+    case(lambda: g.voxel_down_sample(POINTS, 10**400), InvalidInputError, r"`voxel`.*inf", "voxel-1e400"),
+    case(lambda: g.dbscan(POINTS, -(10**400), 3), InvalidInputError, r"`eps`", "eps-neg-1e400"),
     case(lambda: pointgrasp.set_num_threads(2**63), InvalidInputError, r"`n`", "threads-2^63"),
     case(lambda: pointgrasp._core.farthest_point_sampling(POINTS, -1), InvalidInputError, r"`m`", "fps-m-neg"),
     case(

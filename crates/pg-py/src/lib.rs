@@ -62,6 +62,33 @@ fn opt_int_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<i128>> {
     }
 }
 
+/// A float argument (`#[pyo3(from_py_with = float_arg)]`): a Python int
+/// too large for a double becomes an infinity of its sign, which the
+/// argument's own check then rejects by name (or takes as "no limit"),
+/// instead of pyo3's unnamed `OverflowError`.
+pub(crate) fn float_arg(obj: &Bound<'_, PyAny>) -> PyResult<f64> {
+    match obj.extract::<f64>() {
+        Ok(v) => Ok(v),
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
+            Ok(if obj.gt(0)? {
+                f64::INFINITY
+            } else {
+                f64::NEG_INFINITY
+            })
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// [`float_arg`] for an optional argument (`None` stays `None`).
+fn opt_float_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+    if obj.is_none() {
+        Ok(None)
+    } else {
+        float_arg(obj).map(Some)
+    }
+}
+
 /// A non-negative integer argument in `T`'s range, or an error naming the
 /// argument (Python ints are signed and unbounded).
 pub(crate) fn count<T: TryFrom<i128>>(value: i128, name: &str) -> PyResult<T> {
@@ -318,13 +345,13 @@ impl DepthArgs {
 fn depth_to_points<'py>(
     py: Python<'py>,
     depth: &Bound<'py, PyAny>,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    depth_scale: f64,
-    min_depth_m: f64,
-    max_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] fx: f64,
+    #[pyo3(from_py_with = float_arg)] fy: f64,
+    #[pyo3(from_py_with = float_arg)] cx: f64,
+    #[pyo3(from_py_with = float_arg)] cy: f64,
+    #[pyo3(from_py_with = float_arg)] depth_scale: f64,
+    #[pyo3(from_py_with = float_arg)] min_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] max_depth_m: f64,
     #[pyo3(from_py_with = int_arg)] border_px: i128,
     #[pyo3(from_py_with = int_arg)] stride: i128,
 ) -> PyResult<PointsAndIndices<'py>> {
@@ -359,14 +386,14 @@ fn depth_to_points<'py>(
 fn depth_to_voxels<'py>(
     py: Python<'py>,
     depth: &Bound<'py, PyAny>,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    voxel: f64,
-    depth_scale: f64,
-    min_depth_m: f64,
-    max_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] fx: f64,
+    #[pyo3(from_py_with = float_arg)] fy: f64,
+    #[pyo3(from_py_with = float_arg)] cx: f64,
+    #[pyo3(from_py_with = float_arg)] cy: f64,
+    #[pyo3(from_py_with = float_arg)] voxel: f64,
+    #[pyo3(from_py_with = float_arg)] depth_scale: f64,
+    #[pyo3(from_py_with = float_arg)] min_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] max_depth_m: f64,
     #[pyo3(from_py_with = int_arg)] border_px: i128,
     #[pyo3(from_py_with = int_arg)] stride: i128,
     pixel_map: bool,
@@ -399,7 +426,7 @@ fn depth_to_voxels<'py>(
 fn voxel_down_sample<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    voxel: f64,
+    #[pyo3(from_py_with = float_arg)] voxel: f64,
 ) -> PyResult<PointsAndIndices<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
@@ -419,12 +446,12 @@ fn voxel_down_sample<'py>(
 fn segment_plane<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    distance_threshold: f64,
+    #[pyo3(from_py_with = float_arg)] distance_threshold: f64,
     #[pyo3(from_py_with = int_arg)] max_iterations: i128,
-    confidence: f64,
+    #[pyo3(from_py_with = float_arg)] confidence: f64,
     #[pyo3(from_py_with = int_arg)] seed: i128,
     prior_normal: Option<&Bound<'py, PyAny>>,
-    max_angle_deg: f64,
+    #[pyo3(from_py_with = float_arg)] max_angle_deg: f64,
     viewpoint: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<PlaneOut<'py>> {
     let p = arrays::points(points, "points")?;
@@ -531,11 +558,11 @@ fn prism_crop<'py>(
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
     polygon: &Bound<'py, PyAny>,
-    min_height: f64,
-    max_height: f64,
-    margin: f64,
-    noise_sigmas: f64,
-    sigma_per_m2: f64,
+    #[pyo3(from_py_with = float_arg)] min_height: f64,
+    #[pyo3(from_py_with = float_arg)] max_height: f64,
+    #[pyo3(from_py_with = float_arg)] margin: f64,
+    #[pyo3(from_py_with = float_arg)] noise_sigmas: f64,
+    #[pyo3(from_py_with = float_arg)] sigma_per_m2: f64,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
@@ -557,7 +584,7 @@ fn prism_crop<'py>(
 fn dbscan<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    eps: f64,
+    #[pyo3(from_py_with = float_arg)] eps: f64,
     #[pyo3(from_py_with = int_arg)] min_points: i128,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
@@ -574,7 +601,7 @@ fn dbscan<'py>(
 fn euclidean_clusters<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    eps: f64,
+    #[pyo3(from_py_with = float_arg)] eps: f64,
     #[pyo3(from_py_with = int_arg)] min_size: i128,
     max_size: Option<i128>,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
@@ -604,7 +631,7 @@ fn statistical_outlier_removal<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     #[pyo3(from_py_with = int_arg)] nb_neighbors: i128,
-    std_ratio: f64,
+    #[pyo3(from_py_with = float_arg)] std_ratio: f64,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
@@ -665,7 +692,7 @@ fn plane_aligned_box<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
-    trim: f64,
+    #[pyo3(from_py_with = float_arg)] trim: f64,
 ) -> PyResult<Pca3<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
@@ -745,7 +772,7 @@ fn plane_aligned_boxes<'py>(
     points: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
     plane: &Bound<'py, PyAny>,
-    trim: f64,
+    #[pyo3(from_py_with = float_arg)] trim: f64,
 ) -> PyResult<Boxes<'py>> {
     let plane = vector::<4>(plane, "plane")?;
     let fit = pg_core::pca::BoxFit::PlaneAligned { plane, trim };
@@ -766,7 +793,7 @@ fn fit_primitives<'py>(
     plane: &Bound<'py, PyAny>,
     #[pyo3(from_py_with = int_arg)] seed: i128,
     #[pyo3(from_py_with = int_arg)] iterations: i128,
-    threshold: f64,
+    #[pyo3(from_py_with = float_arg)] threshold: f64,
 ) -> PyResult<Bound<'py, pyo3::types::PyList>> {
     use pg_core::fit::{
         fit_box, fit_lying_cylinder, fit_sphere, fit_upright_cylinder, FitOptions, Primitive,
@@ -841,7 +868,7 @@ fn points_near<'py>(
     py: Python<'py>,
     reference: &Bound<'py, PyAny>,
     queries: &Bound<'py, PyAny>,
-    radius: f64,
+    #[pyo3(from_py_with = float_arg)] radius: f64,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let r = arrays::points(reference, "reference")?;
     let q = arrays::points(queries, "queries")?;
@@ -868,25 +895,25 @@ type Recovered<'py> = (
 fn recover_objects<'py>(
     py: Python<'py>,
     depth: &Bound<'py, PyAny>,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
+    #[pyo3(from_py_with = float_arg)] fx: f64,
+    #[pyo3(from_py_with = float_arg)] fy: f64,
+    #[pyo3(from_py_with = float_arg)] cx: f64,
+    #[pyo3(from_py_with = float_arg)] cy: f64,
     plane: &Bound<'py, PyAny>,
     coarse_points: &Bound<'py, PyAny>,
     coarse_pixels: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
     #[pyo3(from_py_with = int_arg)] coarse_stride: i128,
-    radius_m: f64,
-    depth_scale: f64,
-    min_depth_m: f64,
-    max_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] radius_m: f64,
+    #[pyo3(from_py_with = float_arg)] depth_scale: f64,
+    #[pyo3(from_py_with = float_arg)] min_depth_m: f64,
+    #[pyo3(from_py_with = float_arg)] max_depth_m: f64,
     #[pyo3(from_py_with = int_arg)] border_px: i128,
     #[pyo3(from_py_with = int_arg)] stride: i128,
-    min_height_m: f64,
-    noise_sigmas: f64,
-    sigma_per_m2: f64,
-    max_height_m: f64,
+    #[pyo3(from_py_with = float_arg)] min_height_m: f64,
+    #[pyo3(from_py_with = float_arg)] noise_sigmas: f64,
+    #[pyo3(from_py_with = float_arg)] sigma_per_m2: f64,
+    #[pyo3(from_py_with = float_arg)] max_height_m: f64,
     #[pyo3(from_py_with = int_arg)] min_object_points: i128,
 ) -> PyResult<Recovered<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
@@ -947,22 +974,22 @@ fn grasp_object<'py>(
     plane: &Bound<'py, PyAny>,
     #[pyo3(from_py_with = opt_int_arg)] max_fit_points: Option<i128>,
     #[pyo3(from_py_with = opt_int_arg)] outlier_neighbours: Option<i128>,
-    outlier_std_ratio: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] outlier_std_ratio: Option<f64>,
     #[pyo3(from_py_with = opt_int_arg)] min_kept_points: Option<i128>,
-    footprint_trim: Option<f64>,
-    min_extent_m: Option<f64>,
-    max_extent_m: Option<f64>,
-    min_height_m: Option<f64>,
-    noise_sigmas: Option<f64>,
-    sigma_per_m2: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] footprint_trim: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] min_extent_m: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] max_extent_m: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] min_height_m: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] noise_sigmas: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] sigma_per_m2: Option<f64>,
     #[pyo3(from_py_with = opt_int_arg)] seed: Option<i128>,
     #[pyo3(from_py_with = opt_int_arg)] iterations: Option<i128>,
-    threshold: Option<f64>,
-    min_inlier_fraction: Option<f64>,
-    simpler_shape_tolerance: Option<f64>,
-    irregular_rms_m: Option<f64>,
-    elongation_ratio: Option<f64>,
-    irregular_elongation_ratio: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] threshold: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] min_inlier_fraction: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] simpler_shape_tolerance: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] irregular_rms_m: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] elongation_ratio: Option<f64>,
+    #[pyo3(from_py_with = opt_float_arg)] irregular_elongation_ratio: Option<f64>,
 ) -> PyResult<Option<Bound<'py, pyo3::types::PyDict>>> {
     use pg_core::grasp::GraspOptions;
     use pyo3::types::PyDict;

@@ -99,10 +99,10 @@ impl RenderScene {
         camera_from_world: &Bound<'py, PyAny>,
         #[pyo3(from_py_with = crate::int_arg)] width: i128,
         #[pyo3(from_py_with = crate::int_arg)] height: i128,
-        fx: f64,
-        fy: f64,
-        cx: f64,
-        cy: f64,
+        #[pyo3(from_py_with = crate::float_arg)] fx: f64,
+        #[pyo3(from_py_with = crate::float_arg)] fy: f64,
+        #[pyo3(from_py_with = crate::float_arg)] cx: f64,
+        #[pyo3(from_py_with = crate::float_arg)] cy: f64,
     ) -> PyResult<RenderOut<'py>> {
         let (width, height) = (
             crate::count(width, "width")?,
@@ -144,12 +144,12 @@ impl RenderScene {
         world_from_mesh: &Bound<'py, PyAny>,
         camera_from_world: &Bound<'py, PyAny>,
         depth_m: &Bound<'py, PyAny>,
-        fx: f64,
-        fy: f64,
-        cx: f64,
-        cy: f64,
+        #[pyo3(from_py_with = crate::float_arg)] fx: f64,
+        #[pyo3(from_py_with = crate::float_arg)] fy: f64,
+        #[pyo3(from_py_with = crate::float_arg)] cx: f64,
+        #[pyo3(from_py_with = crate::float_arg)] cy: f64,
         centre_cam: Option<&Bound<'py, PyAny>>,
-        tolerance_m: f64,
+        #[pyo3(from_py_with = crate::float_arg)] tolerance_m: f64,
     ) -> PyResult<Bound<'py, PyArray2<bool>>> {
         let depth_m = arrays::f32_array::<numpy::Ix2>(depth_m, "depth_m", "(H, W)")?;
         let poses = pose_stack(world_from_mesh, "world_from_mesh")?;

@@ -50,7 +50,7 @@ fn ball_query<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     queries: &Bound<'py, PyAny>,
-    radius_m: f64,
+    #[pyo3(from_py_with = crate::float_arg)] radius_m: f64,
     #[pyo3(from_py_with = int_arg)] k: i128,
 ) -> PyResult<Bound<'py, PyArray2<i64>>> {
     let k: usize = count(k, "k")?;
