@@ -176,3 +176,20 @@ def test_config_rejects_typos_and_bad_values(tmp_path):
     f.write_text("[plane]\ndistance_threshold_m = 0.012\n[cluster]\nmin_points = 8\n")
     c = PipelineConfig.from_toml(f)
     assert c.plane.distance_threshold_m == 0.012 and c.cluster.min_points == 8
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value"),
+    [
+        ("plane", "max_iterations", 10**7),
+        ("plane", "max_iterations", 0),
+        ("shape", "fit_iterations", 2_000_000),
+        ("outlier", "nb_neighbors", 1000),
+    ],
+)
+def test_config_rejects_values_past_the_core_limits(tmp_path, section, key, value):
+    # Caught when the file is loaded, not on the first frame.
+    f = tmp_path / "c.toml"
+    f.write_text(f"[{section}]\n{key} = {value}\n")
+    with pytest.raises(ConfigError, match=rf"{section}\.{key} must be in"):
+        PipelineConfig.from_toml(f)

@@ -8,7 +8,13 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+#: Most hypotheses a RANSAC fit may draw (`max_iterations`, `iterations`).
+MAX_RANSAC_ITERATIONS: int
+#: Most neighbours `statistical_outlier_removal` takes.
+MAX_OUTLIER_NEIGHBOURS: int
 __all__ = [
+    "MAX_OUTLIER_NEIGHBOURS",
+    "MAX_RANSAC_ITERATIONS",
     "DegenerateInputError",
     "InternalError",
     "InvalidInputError",

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pointgrasp import _core
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -169,6 +171,16 @@ class PipelineConfig:
         for name, v in positive.items():
             if v <= 0:
                 raise ConfigError(f"{name} must be > 0, got {v}")
+        # The core's limits, checked here so a config file fails when it is
+        # loaded, not on the first frame.
+        bounded = {
+            "plane.max_iterations": (self.plane.max_iterations, 1, _core.MAX_RANSAC_ITERATIONS),
+            "shape.fit_iterations": (self.shape.fit_iterations, 1, _core.MAX_RANSAC_ITERATIONS),
+            "outlier.nb_neighbors": (self.outlier.nb_neighbors, 0, _core.MAX_OUTLIER_NEIGHBOURS),
+        }
+        for name, (v, lo, hi) in bounded.items():
+            if not lo <= v <= hi:
+                raise ConfigError(f"{name} must be in {lo}..{hi}, got {v}")
         if self.depth.max_depth_m <= self.depth.min_depth_m:
             raise ConfigError("depth.max_depth_m must be > depth.min_depth_m")
         if self.prism.max_height_m <= self.prism.min_height_m:

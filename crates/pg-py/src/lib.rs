@@ -1059,6 +1059,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     render::register(m)?;
     sampling::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // Limits the core enforces, for callers that validate earlier (configs).
+    m.add("MAX_RANSAC_ITERATIONS", pg_core::MAX_RANSAC_ITERATIONS)?;
+    m.add("MAX_OUTLIER_NEIGHBOURS", pg_core::outlier::MAX_NEIGHBOURS)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(depth_to_points, m)?)?;
