@@ -423,9 +423,8 @@ fn nearest_rows<const K: usize>(
         .map_init(Vec::new, |found: &mut Vec<(f64, u32)>, q| {
             let mut best = [(0.0, 0u32); K];
             if want < K || !grid.nearest(known, q, &mut best) {
-                tree.get_or_init(|| KdTree::new(known))
-                    .knn(q, (want + 1).min(known.len()), found);
-                found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                // Already the first `want` by (distance, index).
+                tree.get_or_init(|| KdTree::new(known)).knn(q, want, found);
                 best[..want].copy_from_slice(&found[..want]);
                 for j in want..K {
                     best[j] = best[want - 1];

@@ -39,54 +39,52 @@ const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
 /// A second keeps them across frames and still trims an idle process.
 const PURGE_DELAY_MS: std::os::raw::c_long = 1000;
 
-/// A Python int argument of any size (`#[pyo3(from_py_with = int_arg)]`),
-/// saturated to `i128`'s range. pyo3's own conversion of an out-of-range
-/// int raises an `OverflowError`, which is not a `ValueError` and does not
-/// name the argument; [`count`] rejects the saturated value instead.
+/// `obj` as `T`, or, when it is a Python int too large for `T` (pyo3's
+/// `OverflowError`, which is not a `ValueError` and names no argument),
+/// the bound of its sign: `[below, above]`. The argument's own check then
+/// rejects the bound by name, or takes it as "no limit".
+fn saturating<'py, T>(obj: &Bound<'py, PyAny>, [below, above]: [T; 2]) -> PyResult<T>
+where
+    T: for<'a> FromPyObject<'a, 'py, Error = PyErr>,
+{
+    match obj.extract::<T>() {
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
+            Ok(if obj.gt(0)? { above } else { below })
+        }
+        other => other,
+    }
+}
+
+/// `None` stays `None`; anything else goes through `extract`.
+fn optional<T>(
+    obj: &Bound<'_, PyAny>,
+    extract: fn(&Bound<'_, PyAny>) -> PyResult<T>,
+) -> PyResult<Option<T>> {
+    if obj.is_none() {
+        Ok(None)
+    } else {
+        extract(obj).map(Some)
+    }
+}
+
+/// An int argument of any size (`#[pyo3(from_py_with = int_arg)]`),
+/// saturated to `i128`; [`count`] rejects what is out of range.
 pub(crate) fn int_arg(obj: &Bound<'_, PyAny>) -> PyResult<i128> {
-    match obj.extract::<i128>() {
-        Ok(v) => Ok(v),
-        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
-            Ok(if obj.gt(0)? { i128::MAX } else { i128::MIN })
-        }
-        Err(e) => Err(e),
-    }
+    saturating(obj, [i128::MIN, i128::MAX])
 }
 
-/// [`int_arg`] for an optional argument (`None` stays `None`).
 fn opt_int_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<i128>> {
-    if obj.is_none() {
-        Ok(None)
-    } else {
-        int_arg(obj).map(Some)
-    }
+    optional(obj, int_arg)
 }
 
-/// A float argument (`#[pyo3(from_py_with = float_arg)]`): a Python int
-/// too large for a double becomes an infinity of its sign, which the
-/// argument's own check then rejects by name (or takes as "no limit"),
-/// instead of pyo3's unnamed `OverflowError`.
+/// A float argument (`#[pyo3(from_py_with = float_arg)]`): an int too large
+/// for a double becomes an infinity of its sign.
 pub(crate) fn float_arg(obj: &Bound<'_, PyAny>) -> PyResult<f64> {
-    match obj.extract::<f64>() {
-        Ok(v) => Ok(v),
-        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
-            Ok(if obj.gt(0)? {
-                f64::INFINITY
-            } else {
-                f64::NEG_INFINITY
-            })
-        }
-        Err(e) => Err(e),
-    }
+    saturating(obj, [f64::NEG_INFINITY, f64::INFINITY])
 }
 
-/// [`float_arg`] for an optional argument (`None` stays `None`).
 fn opt_float_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
-    if obj.is_none() {
-        Ok(None)
-    } else {
-        float_arg(obj).map(Some)
-    }
+    optional(obj, float_arg)
 }
 
 /// A non-negative integer argument in `T`'s range, or an error naming the
