@@ -275,31 +275,40 @@ simd_dispatch! {
 /// 1. The octagon of the extremes in the eight compass directions, taken
 ///    over every 8th point of a large cloud (any points give a valid inner
 ///    polygon; a subsample only makes it slightly smaller), drops all but a
-///    band along the boundary.
-/// 2. The polygon of the extremes of those survivors in 32 directions —
-///    which are extremes of the whole cloud, as every hull vertex survives
-///    step 1 — drops most of the band.
+///    band along the boundary. Skipped when `banded`: the caller has cut the
+///    cloud to such a band already ([`prefilter`]), and the octagon of the
+///    band is the same octagon, which would drop almost nothing.
+/// 2. The polygon of extremes of the band in 32 directions drops most of it.
+///    On a band of thousands, the extremes of every 4th point: again a valid
+///    inner polygon, a quarter of the work, and a few more survivors for the
+///    sort (on the bench table, 330 instead of 170 of a 5000-point band).
 ///
 /// A point is dropped only when it is more than `tol` inside every edge, so
 /// polygon vertices and anything within rounding of an edge stay. When a
 /// polygon is degenerate (no area), its step keeps every point.
-fn akl_toussaint(pts: Columns<'_>) -> Vec<usize> {
+fn akl_toussaint(pts: Columns<'_>, banded: bool) -> Vec<usize> {
     let n = pts.u.len();
     let scale = max_abs(pts.u).max(max_abs(pts.v));
     let tol = 1e-9 * (1.0 + scale);
     let dirs = directions();
-    let step = if n >= 4096 { 8 } else { 1 };
-    let (su, sv) = gather(pts, (0..n).step_by(step));
-    let coarse = match compass_octagon(Columns { u: &su, v: &sv }) {
-        Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
-        None => (0..n).collect(),
+    let sampled = |n: usize, step: usize| if n >= 4096 { step } else { 1 };
+    let coarse = if banded {
+        (0..n).collect()
+    } else {
+        let (su, sv) = gather(pts, (0..n).step_by(sampled(n, 8)));
+        match compass_octagon(Columns { u: &su, v: &sv }) {
+            Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
+            None => (0..n).collect(),
+        }
     };
     if coarse.len() < FILTER_MIN_POINTS {
         return coarse;
     }
     let (bu, bv) = gather(pts, coarse.iter().copied());
     let band = Columns { u: &bu, v: &bv };
-    match extreme_polygon(band, extremes(band, &dirs).into_iter()) {
+    let (eu, ev) = gather(band, (0..coarse.len()).step_by(sampled(coarse.len(), 4)));
+    let extreme = Columns { u: &eu, v: &ev };
+    match extreme_polygon(extreme, extremes(extreme, &dirs).into_iter()) {
         Some(polygon) => not_inside_all(band, &inward_lines(&polygon), tol)
             .into_iter()
             .map(|k| coarse[k])
@@ -320,17 +329,18 @@ pub fn convex_hull_2d(pts: &[[f64; 2]]) -> Result<Vec<usize>> {
     }
     let u: Vec<f64> = pts.iter().map(|p| p[0]).collect();
     let v: Vec<f64> = pts.iter().map(|p| p[1]).collect();
-    hull_of_columns(Columns { u: &u, v: &v })
+    hull_of_columns(Columns { u: &u, v: &v }, false)
 }
 
-/// [`convex_hull_2d`] of finite points given as columns.
-fn hull_of_columns(pts: Columns<'_>) -> Result<Vec<usize>> {
+/// [`convex_hull_2d`] of finite points given as columns; `banded` as in
+/// [`akl_toussaint`].
+fn hull_of_columns(pts: Columns<'_>, banded: bool) -> Result<Vec<usize>> {
     let n = pts.u.len();
     if n < 3 {
         return Err(PgError::too_few("convex_hull", n, 3));
     }
     let order: Vec<usize> = if n >= FILTER_MIN_POINTS {
-        akl_toussaint(pts)
+        akl_toussaint(pts, banded)
     } else {
         (0..n).collect()
     };
@@ -444,9 +454,10 @@ simd_dispatch! {
     /// Positions (ascending, into `ix`, or into `points` for `None`; indices
     /// already checked) of the points whose f32 depth inside the octagon
     /// `planes` is at most `slope * |p|_1 + floor`: every point that is not
-    /// more than that inside all eight edges. The points are gathered into
-    /// coordinate columns, then tested a block of 64 at a time with the 8
-    /// planes unrolled, so the loop over the points vectorises.
+    /// more than that inside all eight edges. A block of 64 points at a time
+    /// is gathered (through `ix`) into coordinate columns on the stack, then
+    /// tested with the 8 planes unrolled, so the test vectorises; the columns
+    /// stay in L1 and no cloud-sized buffer is allocated and zeroed.
     fn octagon_band(
         points: &[Point3],
         ix: Option<&[u32]>,
@@ -455,23 +466,7 @@ simd_dispatch! {
         floor: f32,
     ) -> Vec<u32> {
         const BLOCK: usize = 64;
-        // Coordinate columns first (a gather through `ix`), so the test
-        // below is a plain loop over columns.
         let n = ix.map_or(points.len(), <[u32]>::len);
-        let (mut xs, mut ys, mut zs) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
-        let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
-        match ix {
-            Some(ix) => {
-                for (((x, y), z), &i) in cols.zip(ix) {
-                    [*x, *y, *z] = points[i as usize];
-                }
-            }
-            None => {
-                for (((x, y), z), p) in cols.zip(points) {
-                    [*x, *y, *z] = *p;
-                }
-            }
-        }
         let coef = |k: usize| -> [f32; 8] { std::array::from_fn(|i| planes[i][k]) };
         let (ax, ay, az, b) = (coef(0), coef(1), coef(2), coef(3));
         let outside = |x: f32, y: f32, z: f32| {
@@ -482,20 +477,32 @@ simd_dispatch! {
             }
             depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
         };
+        let point = |k: usize| match ix {
+            Some(ix) => points[ix[k] as usize],
+            None => points[k],
+        };
         let mut keep = Vec::with_capacity(n / 8 + 8);
-        let blocks = xs
-            .chunks_exact(BLOCK)
-            .zip(ys.chunks_exact(BLOCK))
-            .zip(zs.chunks_exact(BLOCK));
-        let tail = blocks.len() * BLOCK;
-        for (blk, ((bx, by), bz)) in blocks.enumerate() {
+        let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
+        let blocks = n / BLOCK;
+        for blk in 0..blocks {
+            let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
+            for (k, ((x, y), z)) in (blk * BLOCK..).zip(cols) {
+                [*x, *y, *z] = point(k);
+            }
             let mut flags = [false; BLOCK];
-            for (((f, &x), &y), &z) in flags.iter_mut().zip(bx).zip(by).zip(bz) {
+            for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
                 *f = outside(x, y, z);
             }
             crate::simd::push_flagged(&mut keep, (blk * BLOCK) as u32, &flags);
         }
-        keep.extend((tail..n).filter(|&k| outside(xs[k], ys[k], zs[k])).map(|k| k as u32));
+        keep.extend(
+            (blocks * BLOCK..n)
+                .filter(|&k| {
+                    let [x, y, z] = point(k);
+                    outside(x, y, z)
+                })
+                .map(|k| k as u32),
+        );
         keep
     }
 }
@@ -580,7 +587,7 @@ fn plane_hull_with(
             .unzip(),
     };
     let index_of = |k: usize| ix.map_or(k as u32, |ix| ix[k]);
-    let hull = hull_of_columns(Columns { u: &u, v: &v })?;
+    let hull = hull_of_columns(Columns { u: &u, v: &v }, band.is_some())?;
     let polygon: Vec<[f64; 2]> = hull.iter().map(|&k| [u[k], v[k]]).collect();
     let vertices = polygon
         .iter()
@@ -653,7 +660,11 @@ mod tests {
                 let cols = Columns { u: &u, v: &v };
                 let unfiltered = monotone_chain(cols, (0..pts.len()).collect()).unwrap();
                 assert_eq!(filtered, unfiltered, "n = {n}");
-                assert!(akl_toussaint(cols).len() <= pts.len());
+                // Without the octagon step too (as on a prefiltered band).
+                assert_eq!(hull_of_columns(cols, true).unwrap(), unfiltered, "n = {n}");
+                for banded in [false, true] {
+                    assert!(akl_toussaint(cols, banded).len() <= pts.len());
+                }
             }
         }
     }

@@ -14,10 +14,15 @@
 //! stops counting as soon as it can no longer reach the best count of the
 //! earlier batches (it could not win), which makes the many bad hypotheses
 //! cheap; the bound only uses earlier batches, so it is deterministic too.
+//! On a large cloud hypotheses are scored on a fixed subsample (every k-th
+//! point, 8192 to 16383 of them; [`SCORE_SAMPLE`]), which ranks them and
+//! sizes the early stop as well as every point would, at a fraction of the
+//! cost (a scored hypothesis is O(1) in N).
 //!
 //! The winner is refined: least-squares plane (smallest PCA axis) of its
-//! inliers, inliers recomputed with the refined plane, twice; each pass
-//! collects the inliers and their moments (f64) at once. The refit is kept
+//! inliers (in the subsample, when scored on one), inliers recomputed on
+//! every point with the refined plane, twice; each pass collects the inliers
+//! and their moments (f64) at once. The refit is kept
 //! even if it has fewer inliers than the hypothesis, as in Open3D: a
 //! hypothesis tilted by a few tenths of a degree can catch a few more noisy
 //! far-range points than the better least-squares plane. With a prior
@@ -31,9 +36,9 @@
 //! arithmetic in the same order as the scalar loops, so the results are
 //! identical on any x86-64 (tested).
 //!
-//! Complexity: O(I N) for I hypotheses scored (a handful with early stop on
-//! a table-dominated frame; bad ones stop after a fraction of N), O(N) per
-//! refit.
+//! Complexity: O(I min(N, 16383)) for I hypotheses scored (a handful with
+//! early stop on a table-dominated frame; bad ones stop after a fraction),
+//! O(N) per refit.
 
 use crate::linalg::{sorted_eigen, to_f64};
 use crate::{PgError, Point3, Result};
@@ -48,6 +53,12 @@ use rayon::prelude::*;
 /// table-dominated frame needs only a few hypotheses.
 const BATCHES: [usize; 3] = [4, 8, 16];
 const REFITS: usize = 2;
+/// Hypotheses are scored on every `k`-th point, `k = n / SCORE_SAMPLE`
+/// (all points below `2 SCORE_SAMPLE`), so a score costs the same on any
+/// cloud: at 8192 points or more the inlier ratio is known to within a
+/// fraction of a percent, enough to rank hypotheses and to size the early
+/// stop, and the refits then work on every point.
+const SCORE_SAMPLE: usize = 8192;
 /// Points scored between checks of a hypothesis against the bound.
 const SCORE_CHUNK: usize = 2048;
 
@@ -515,6 +526,16 @@ fn draw_index(rng: &mut Pcg64, n: usize) -> usize {
 /// are (nearly) collinear or identical, [`PgError::NotFound`] when no
 /// hypothesis satisfies the prior.
 pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit> {
+    segment_plane_sampled(points, opts, SCORE_SAMPLE)
+}
+
+/// [`segment_plane`], scoring on every `n / score_sample`-th point (tests
+/// compare with `usize::MAX`: every point).
+fn segment_plane_sampled(
+    points: &[Point3],
+    opts: &PlaneOptions,
+    score_sample: usize,
+) -> Result<PlaneFit> {
     crate::check_positive(opts.distance_threshold, "distance_threshold")?;
     crate::check_iterations(opts.max_iterations, "max_iterations")?;
     if !(opts.confidence > 0.0 && opts.confidence <= 1.0) {
@@ -553,6 +574,13 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
     crate::check_finite(points, "points")?;
 
     let n_pts = points.len();
+    let stride = (n_pts / score_sample).max(1);
+    let sampled = stride > 1;
+    let sample: std::borrow::Cow<'_, [Point3]> = if sampled {
+        points.iter().step_by(stride).copied().collect()
+    } else {
+        points.into()
+    };
     let mut rng = Pcg64::seed_from_u64(opts.seed);
     let mut best: Option<(Score, Vector3<f64>, f64)> = None;
     let mut needed = opts.max_iterations;
@@ -582,6 +610,7 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
             .collect();
         any_nondegenerate |= hyps.iter().any(Option::is_some);
         let must_reach = best.as_ref().map_or(0, |(b, _, _)| b.count);
+        let scored = &sample[..];
         let scores: Vec<Option<(Score, Vector3<f64>, f64)>> = hyps
             .par_iter()
             .with_min_len(crate::par_min_len(1))
@@ -590,7 +619,7 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
                 if !within_prior(&n, &prior, cos_max) {
                     return None;
                 }
-                score(points, &n, d, opts.distance_threshold, must_reach).map(|s| (s, n, d))
+                score(scored, &n, d, opts.distance_threshold, must_reach).map(|s| (s, n, d))
             })
             .collect();
         for (s, n, d) in scores.into_iter().flatten() {
@@ -604,7 +633,7 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
         }
         done += batch;
         if let Some((b, _, _)) = &best {
-            let w = b.count as f64 / n_pts as f64;
+            let w = b.count as f64 / sample.len() as f64;
             let p_all = w * w * w;
             if p_all >= 1.0 - 1e-12 {
                 needed = done;
@@ -629,9 +658,10 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
             ))
         };
     };
-    // A hypothesis contains its own three points unless the residuals
-    // overflowed (coordinates near f32::MAX): no plane, not a plane of nothing.
-    if best_score.count < 3 {
+    // On every point, a hypothesis contains its own three points unless the
+    // residuals overflowed (coordinates near f32::MAX): no plane, not a plane
+    // of nothing. (On a sample it need not; see below.)
+    if best_score.count < 3 && !sampled {
         return Err(PgError::not_found(
             "segment_plane",
             format!(
@@ -643,14 +673,16 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
     // Moments about the point of the plane nearest the first point: close to
     // the inliers along the normal, the direction whose variance matters.
     let p0 = to_f64(&points[0]);
-    let mut pass = inlier_pass(
-        points,
-        &n,
-        d,
-        opts.distance_threshold,
-        p0 - n * (n.dot(&p0) + d),
-        true,
-    );
+    let shift = p0 - n * (n.dot(&p0) + d);
+    let thr = opts.distance_threshold;
+    // The first refit starts from the sample's inliers of the hypothesis (its
+    // least-squares plane is as good a start as the full cloud's), unless the
+    // sample holds fewer than three of them.
+    let mut pass = inlier_pass(&sample, &n, d, thr, shift, true);
+    let mut on_sample = sampled;
+    if on_sample && pass.inliers.len() < 3 {
+        (pass, on_sample) = (inlier_pass(points, &n, d, thr, shift, true), false);
+    }
     for refit_no in 0..REFITS {
         if pass.inliers.len() < 3 {
             break;
@@ -663,18 +695,15 @@ pub fn segment_plane(points: &[Point3], opts: &PlaneOptions) -> Result<PlaneFit>
         if !within_prior(&rn, &prior, cos_max) {
             break;
         }
-        let refit = inlier_pass(
-            points,
-            &rn,
-            rd,
-            opts.distance_threshold,
-            centroid,
-            refit_no + 1 < REFITS,
-        );
+        let refit = inlier_pass(points, &rn, rd, thr, centroid, refit_no + 1 < REFITS);
         if refit.inliers.len() < 3 {
             break; // numerically broken refit (overflow); keep what we had
         }
-        (n, d, pass) = (rn, rd, refit);
+        (n, d, pass, on_sample) = (rn, rd, refit, false);
+    }
+    if on_sample {
+        // No refit was taken: the hypothesis's own inliers, on every point.
+        pass = inlier_pass(points, &n, d, thr, shift, false);
     }
     if pass.inliers.len() < 3 {
         return Err(PgError::not_found(
@@ -787,6 +816,90 @@ mod tests {
             segment_plane(&table_with_box(), &tilted),
             Err(PgError::NotFound { .. })
         ));
+    }
+
+    /// Scoring on a subsample of a large cloud finds the plane that scoring
+    /// on every point finds, and its inliers are exactly the points within
+    /// the threshold of the returned plane, counted on every point.
+    #[test]
+    fn scores_on_a_sample_of_a_large_cloud() {
+        let mut rng = crate::TestRng(11);
+        let mut pts = Vec::new();
+        for i in 0..200 {
+            for j in 0..150 {
+                let (x, y) = (i as f64 * 0.004 - 0.4, j as f64 * 0.004);
+                let z = 0.4 + y * 1.25 + 0.002 * (rng.f64() - 0.5);
+                pts.push([x as f32, y as f32, z as f32]);
+            }
+        }
+        for _ in 0..6000 {
+            // Clutter above the table (objects), a sixth of the cloud.
+            let (x, y) = (rng.f64() * 0.3 - 0.15, rng.f64() * 0.3 + 0.1);
+            let h = 0.02 + rng.f64() * 0.1;
+            pts.push([
+                x as f32,
+                (y - 0.6 * h) as f32,
+                (0.4 + y * 1.25 - 0.8 * h) as f32,
+            ]);
+        }
+        assert!(
+            pts.len() / SCORE_SAMPLE >= 4,
+            "the sample must be a real subsample"
+        );
+        for seed in 0..4 {
+            let opts = PlaneOptions {
+                seed,
+                ..Default::default()
+            };
+            let sampled = segment_plane(&pts, &opts).unwrap();
+            let full = segment_plane_sampled(&pts, &opts, usize::MAX).unwrap();
+            let angle = sampled
+                .normal()
+                .dot(&full.normal())
+                .min(1.0)
+                .acos()
+                .to_degrees();
+            assert!(angle < 0.01, "seed {seed}: {angle} deg");
+            assert!((sampled.plane[3] - full.plane[3]).abs() < 1e-4);
+            let plane = PlaneF32::new(&sampled.normal(), sampled.plane[3], opts.distance_threshold);
+            let within: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| plane.residual(&pts[i as usize]).abs() < plane.thr)
+                .collect();
+            assert_eq!(sampled.inliers, within, "seed {seed}");
+            let common = sampled
+                .inliers
+                .iter()
+                .filter(|i| full.inliers.binary_search(i).is_ok());
+            let iou =
+                common.count() as f64 / (sampled.inliers.len() + full.inliers.len()) as f64 * 2.0;
+            assert!(iou > 0.999, "seed {seed}: Dice {iou}");
+        }
+    }
+
+    /// A hypothesis with fewer than three inliers in the sample (its own
+    /// points need not be in it) is refit from every point instead.
+    #[test]
+    fn sparse_sample_falls_back_to_every_point() {
+        let mut rng = crate::TestRng(12);
+        // Scattered points: a hypothesis holds its own three and little else.
+        let pts: Vec<Point3> = (0..2 * SCORE_SAMPLE + 5)
+            .map(|_| std::array::from_fn(|_| rng.f64() as f32))
+            .collect();
+        for seed in 0..12 {
+            let opts = PlaneOptions {
+                seed,
+                max_iterations: 1,
+                distance_threshold: 1e-5,
+                ..Default::default()
+            };
+            let fit = segment_plane(&pts, &opts).unwrap();
+            assert!(fit.inliers.len() >= 3, "seed {seed}: {:?}", fit.inliers);
+            let plane = PlaneF32::new(&fit.normal(), fit.plane[3], opts.distance_threshold);
+            assert!(fit
+                .inliers
+                .iter()
+                .all(|&i| plane.residual(&pts[i as usize]).abs() < plane.thr));
+        }
     }
 
     #[test]
