@@ -7,9 +7,9 @@
 //! Semantics follow Open3D's `PointCloud::voxel_down_sample`: the grid origin
 //! is `min_bound - voxel/2` and a point falls in voxel
 //! `floor((p - origin) / voxel)`, computed in f64, so the same input gives
-//! the same voxels; centroids are accumulated in f64. Output order is the
-//! order in which voxels are first touched (Open3D's is a hash order, so
-//! compare sorted).
+//! the same voxels; centroids are accumulated in f64 (and the sums are
+//! exact, see below). Output order is the order in which voxels are first
+//! touched (Open3D's is a hash order, so compare sorted).
 //!
 //! Complexity: O(N) expected, two passes (bounds, then voxels; for a depth
 //! image the bounds come from per-row and per-column depth extremes, see
@@ -28,8 +28,19 @@
 //!   into runs of consecutive same-voxel points (consecutive pixels of a
 //!   depth image mostly share a voxel), find each run's slot (super-cells
 //!   of 4 x 4 x 4 voxels, answered from a small cache in L1, each with a
-//!   dense block of 64 slots), and add each run's sum — a difference of a
-//!   running prefix sum — to its voxel (`Voxels`).
+//!   dense block of 64 slots), and add each run's sum — a difference of two
+//!   prefix sums of the chunk — to its voxel (`Voxels`).
+//!
+//! The prefix sums restart at every chunk, so they stay below CHUNK times
+//! the largest coordinate and every one of them is exact in f64 (f32 values
+//! have 24-bit mantissas; this fails only for a coordinate within about a
+//! micrometre of 0 beside others of metres, which then rounds by 2^-53 of
+//! the chunk's sum). A run's sum and a voxel's sum are then exact too, so
+//! they do not depend on how points were split into chunks and runs: a
+//! depth image (rows, skipped pixels) and the cloud of its points (chunks of
+//! CHUNK) give the same bits, as Open3D's own sequential f64 sums would (and
+//! so would bands of rows merged from threads). A prefix over the whole
+//! cloud, as before, reached 10^5 m and rounded.
 //!
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
@@ -366,15 +377,15 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 ///
 /// Points go through lean loops per chunk (see [`Voxels::add_chunk`]):
 /// over the points, the heads of runs of consecutive same-voxel points
-/// (consecutive pixels mostly share a voxel: a run is about 2.5 points) and
-/// `prefix`, the running sum of every point so far, recorded at each head;
+/// (consecutive pixels mostly share a voxel: a run is about 2.5 points), and
+/// the chunk's prefix sums;
 /// over the runs, the block of each run's super-cell (misses, a few percent,
 /// listed and answered after the loop, so that no call sits in it; the runs
 /// of a chunk that miss on the same super-cell probe the table once); over the
 /// runs, a slot per run, with no data-dependent branch (the slot of a new
 /// voxel is a select, and the block entry is written back either way); and
-/// over the runs again, each finished run adds `prefix` at its end minus
-/// `prefix` at its start to its voxel. So the lookup is paid per run, not
+/// over the runs again, each run adds the prefix sum at its end minus the
+/// one at its start to its voxel. So the lookup is paid per run, not
 /// per point, and no loop waits on store-to-load forwarding of a per-point
 /// sum or mispredicts a branch per run.
 struct Voxels {
@@ -393,10 +404,6 @@ struct Voxels {
     last_key: u64,
     /// Slot of the current (open) run; 0, the scratch slot, before the first.
     prev_slot: u32,
-    /// Sum of every point so far (x, y, z, count), and its value where the
-    /// current run started.
-    prefix: [f64; 4],
-    run_start: [f64; 4],
     /// The runs starting in the current chunk.
     runs: Box<Runs>,
     lanes: KeyLanes,
@@ -410,7 +417,7 @@ const NO_KEY: u64 = u64::MAX;
 struct Runs {
     /// The chunk index of its first point.
     at: [u32; CHUNK],
-    /// The prefix sums before it (where the previous run ends).
+    /// The sum (x, y, z, count) of the chunk's points before it.
     prefix: [[f64; 4]; CHUNK],
     /// Its super-cell's block, and the voxel's index in the block.
     block: [u32; CHUNK],
@@ -433,8 +440,6 @@ impl Voxels {
             next_slot: 1,
             last_key: NO_KEY,
             prev_slot: 0,
-            prefix: [0.0; 4],
-            run_start: [0.0; 4],
             runs: Box::new(Runs {
                 at: [0; CHUNK],
                 prefix: [[0.0; 4]; CHUNK],
@@ -474,10 +479,9 @@ impl Voxels {
     /// its run's).
     ///
     /// Lean loops instead of one heavy one: (1) over the points, run heads
-    /// (a valid point whose voxel differs from the last valid point's) and
-    /// the prefix sums where each run starts; (2) over the runs, the block
-    /// of each one's super-cell; (3) a slot each; (4) each finished run's
-    /// sum into its voxel.
+    /// (a valid point whose key differs from the last valid point's) and the
+    /// chunk's prefix sums; (2) over the runs, the block of each one's
+    /// super-cell; (3) a slot each; (4) each run's sum into its voxel.
     #[inline(always)]
     fn add_chunk<const ALL_VALID: bool>(
         &mut self,
@@ -508,9 +512,12 @@ impl Voxels {
         if self.sums.len() < needed {
             self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
         }
-        // (1) Run heads and the prefix sums before them. The two writes are
-        // unconditional and only kept (n advanced) at a head; n <= j < CHUNK.
-        let (mut last, mut prefix) = (self.last_key, self.prefix);
+        // (1) Run heads and the chunk's prefix sums before them. The two
+        // writes are unconditional and only kept (n advanced) at a head;
+        // n <= j < CHUNK. The prefix sums restart at every chunk, which
+        // keeps them exact (module doc), so the runs' sums are exact too.
+        let mut last = self.last_key;
+        let mut prefix = [0f64; 4];
         let runs = &mut *self.runs;
         let mut n = 0;
         #[allow(clippy::needless_range_loop)]
@@ -526,6 +533,7 @@ impl Voxels {
                 prefix[k] += w[k];
             }
         }
+        self.last_key = last;
         // (2) The block of each run's super-cell: from the cache, with the
         // misses (a few percent of runs) listed, then answered from the
         // table. A miss is a call, which would make a loop around it keep
@@ -578,10 +586,11 @@ impl Voxels {
             next += u32::from(is_new);
             runs.slot[i] = slot;
         }
-        // (4) Each finished run adds the difference of the prefix sums at
-        // its ends. Apart from (3), so that its read-modify-writes do not
-        // stall the slot loop.
-        let (mut slot, mut run_start) = (self.prev_slot, self.run_start);
+        // (4) Each run adds the difference of the prefix sums at its ends to
+        // its voxel: the run open from the last chunk its points before the
+        // first head, the run still open at the end its points so far. Apart
+        // from (3), so that its read-modify-writes do not stall the slot loop.
+        let mut slot = self.prev_slot;
         if let Some(out) = slot_of_point {
             // Points before the first head continue the previous run (slot 0
             // is the scratch run of leading skipped points: index 0 then).
@@ -594,15 +603,20 @@ impl Voxels {
             }
             out[from..len].fill(run_slot.saturating_sub(1));
         }
-        for (&head_prefix, &head_slot) in runs.prefix[..n].iter().zip(&runs.slot[..n]) {
+        let mut start = [0f64; 4];
+        let sums = &mut self.sums;
+        let mut add_run = |slot: u32, end_prefix: [f64; 4], start: [f64; 4]| {
             // Whole lanes at once (element by element, LLVM kept it scalar).
-            let run: [f64; 4] = std::array::from_fn(|k| head_prefix[k] - run_start[k]);
-            let total = &mut self.sums[slot as usize];
-            *total = std::array::from_fn(|k| total[k] + run[k]);
-            (slot, run_start) = (head_slot, head_prefix);
+            let run: [f64; 4] = std::array::from_fn(|k| end_prefix[k] - start[k]);
+            let voxel = &mut sums[slot as usize];
+            *voxel = std::array::from_fn(|k| voxel[k] + run[k]);
+        };
+        for (&head_prefix, &head_slot) in runs.prefix[..n].iter().zip(&runs.slot[..n]) {
+            add_run(slot, head_prefix, start);
+            (slot, start) = (head_slot, head_prefix);
         }
-        (self.last_key, self.prefix) = (last, prefix);
-        (self.prev_slot, self.run_start) = (slot, run_start);
+        add_run(slot, prefix, start);
+        self.prev_slot = slot;
         self.next_slot = next;
     }
 
@@ -610,13 +624,7 @@ impl Voxels {
     /// where each voxel's three divisions are one 4-lane division (the same
     /// quotients as three scalar ones: Open3D's `sum / count`).
     #[inline(always)]
-    fn finish(mut self) -> Vec<Point3> {
-        // The last run is still open.
-        if let Some(total) = self.sums.get_mut(self.prev_slot as usize) {
-            for ((t, p), s) in total.iter_mut().zip(&self.prefix).zip(&self.run_start) {
-                *t += p - s;
-            }
-        }
+    fn finish(self) -> Vec<Point3> {
         self.sums[1..self.next_slot as usize]
             .iter()
             .map(|s| {
@@ -697,7 +705,7 @@ pub struct DepthVoxels {
 /// Voxel down-sampling of a depth image's points without materialising them:
 /// exactly `voxel_down_sample(&depth_to_points(depth, intr, opts)?.points,
 /// voxel)` — the same f32 points, the same voxels in the same order, the same
-/// f64 sums — in one bounds pass and one voxel pass over the rows.
+/// (exact) f64 sums — in one bounds pass and one voxel pass over the rows.
 ///
 /// # Errors
 /// As [`crate::depth::depth_to_points`] and [`voxel_down_sample`].
@@ -838,14 +846,53 @@ mod tests {
         let (want, map) = reference(pts, voxel);
         assert_eq!(d.voxel_of_input, map);
         assert_eq!(d.points.len(), want.len());
+        // The same bits as sequential per-voxel f64 sums (Open3D's): the
+        // chunk's prefix sums, and so the voxels' sums, are exact.
         for (got, want) in d.points.iter().zip(&want) {
-            for k in 0..3 {
-                assert!(
-                    (got[k] as f64 - want[k]).abs() <= 1e-6 * want[k].abs().max(1.0),
-                    "{got:?} vs {want:?}"
-                );
-            }
+            assert_eq!(*got, want.map(|w| w as f32), "{got:?} vs {want:?}");
         }
+    }
+
+    /// The voxels' f64 sums are exact: equal to the bit to per-voxel
+    /// sequential sums (Open3D's) of a cloud on which a running total over
+    /// all points is not exact in f64: every other x is ~1e-5 (ulp 2^-40)
+    /// while the total of x reaches 2^14.
+    #[test]
+    fn voxel_sums_are_exact() {
+        let mut rng = crate::TestRng(21);
+        let pts: Vec<Point3> = (0..60_000)
+            .map(|i| {
+                let x = if i % 2 == 0 {
+                    0.5 + rng.f64() * 0.5
+                } else {
+                    1e-5 * (1.0 + rng.f64())
+                };
+                [x, rng.f64() - 0.5, 3.0 + rng.f64()].map(|c| c as f32)
+            })
+            .collect();
+        let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
+        let mut voxels = Voxels::new(grid_for(lo, hi, 0.05).unwrap(), pts.len());
+        let mut cols = [[0f32; CHUNK]; 3];
+        for chunk in pts.chunks(CHUNK) {
+            for (j, p) in chunk.iter().enumerate() {
+                for k in 0..3 {
+                    cols[k][j] = p[k];
+                }
+            }
+            let n = chunk.len();
+            let cols = [&cols[0][..n], &cols[1][..n], &cols[2][..n]];
+            voxels.add_chunk::<true>(cols, &[1; CHUNK][..n], None);
+        }
+        let (_, map) = reference(&pts, 0.05);
+        let mut want = vec![[0f64; 4]; voxels.next_slot as usize - 1];
+        for (p, &slot) in pts.iter().zip(&map) {
+            let sum = &mut want[slot as usize];
+            for k in 0..3 {
+                sum[k] += f64::from(p[k]);
+            }
+            sum[3] += 1.0;
+        }
+        assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
     }
 
     #[test]
