@@ -751,6 +751,13 @@ def test_pointnet_levels_may_be_lists():
         np.testing.assert_array_equal(as_tuples[key], as_lists[key])
 
 
+@pytest.mark.parametrize("huge", [2**63, 2**128, 10**400])
+def test_a_huge_max_size_means_no_upper_bound(huge):
+    # Found by fuzzing: max_size past 64 bits raised pyo3's unnamed OverflowError.
+    labels = g.euclidean_clusters(POINTS, 0.1, max_size=huge)
+    np.testing.assert_array_equal(labels, g.euclidean_clusters(POINTS, 0.1, max_size=None))
+
+
 # --- no crash, even on the nastiest input -------------------------------------------
 
 NASTY = textwrap.dedent(

@@ -601,7 +601,7 @@ fn euclidean_clusters<'py>(
     points: &Bound<'py, PyAny>,
     #[pyo3(from_py_with = float_arg)] eps: f64,
     #[pyo3(from_py_with = int_arg)] min_size: i128,
-    max_size: Option<i128>,
+    #[pyo3(from_py_with = opt_int_arg)] max_size: Option<i128>,
 ) -> PyResult<Bound<'py, PyArray1<i32>>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
