@@ -413,6 +413,27 @@ impl CellGrid {
         })
     }
 
+    /// [`Self::neighbours_of`] into `out`, and how many: every lookup is
+    /// made and kept or not without a branch, so a cell's irregular pattern
+    /// of empty neighbours costs no mispredictions.
+    #[inline]
+    fn neighbours_into(&self, c: u32, forward: bool, out: &mut [u32; 124]) -> usize {
+        let d = self.dense_of_cell[c as usize] as isize;
+        let deltas = if forward {
+            &self.forward_deltas
+        } else {
+            &self.deltas
+        };
+        let mut n = 0;
+        for &delta in deltas {
+            // In the padded grid, two cells from any occupied cell.
+            let id = self.cell_of_dense[(d + delta) as usize];
+            out[n % 124] = id.wrapping_sub(1);
+            n += usize::from(id != 0);
+        }
+        n
+    }
+
     /// The squared distance as Open3D (nanoflann) computes it.
     #[inline]
     fn d2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -435,6 +456,8 @@ impl CellGrid {
             for k in own.clone() {
                 let p = &self.sorted[k];
                 let mut count = own.len();
+                // Nearest cells first, stopping at min_points: a list of the
+                // occupied ones made up front (`neighbours_into`) was slower.
                 'scan: for nb in self.neighbours_of(c, false) {
                     for q in &self.sorted[self.points_of(nb)] {
                         count += usize::from(Self::d2(p, q) < eps2);
@@ -459,6 +482,8 @@ impl CellGrid {
             .collect();
         let far = |gap2: f64| gap2 * (1.0 - PRUNE_MARGIN) >= eps2;
         let mut parent: Vec<u32> = (0..cells as u32).collect();
+        // A cell's occupied forward (then all) neighbours.
+        let mut near = [0u32; 124];
         fn find(parent: &mut [u32], mut c: u32) -> u32 {
             while parent[c as usize] != c {
                 let up = parent[parent[c as usize] as usize];
@@ -473,7 +498,8 @@ impl CellGrid {
             }
             // The root of c, kept up to date: only this loop links it.
             let mut rc = find(&mut parent, c);
-            for nb in self.neighbours_of(c, true) {
+            let count = self.neighbours_into(c, true, &mut near);
+            for &nb in &near[..count] {
                 if !has_core[nb as usize] {
                     continue;
                 }
@@ -524,7 +550,8 @@ impl CellGrid {
             let p = &self.sorted[k];
             let own = self.cell_of_point[i];
             let mut best = i32::MAX;
-            for c in std::iter::once(own).chain(self.neighbours_of(own, false)) {
+            let count = self.neighbours_into(own, false, &mut near);
+            for &c in std::iter::once(&own).chain(&near[..count]) {
                 if !has_core[c as usize] {
                     continue;
                 }
