@@ -39,8 +39,8 @@
 //! they do not depend on how points were split into chunks and runs: a
 //! depth image (rows, skipped pixels) and the cloud of its points (chunks of
 //! CHUNK) give the same bits, as Open3D's own sequential f64 sums would (and
-//! so would bands of rows merged from threads). A prefix over the whole
-//! cloud, as before, reached 10^5 m and rounded.
+//! so would bands of rows merged from threads); a prefix over the whole
+//! cloud would reach 10^5 m on a depth frame, and round.
 //!
 //! Pixels without depth join the current run with zero weight, so they cost
 //! no branch.
