@@ -37,6 +37,8 @@ use crate::{PgError, Point3, Result};
 use std::collections::VecDeque;
 
 const UNVISITED: i32 = -2;
+/// Cells within two cells of a cell, itself excluded: 5^3 - 1.
+const NEIGHBOURS: usize = 124;
 const NOISE: i32 = -1;
 
 /// Cluster labels per point (-1 = noise) and the number of clusters.
@@ -357,7 +359,7 @@ impl CellGrid {
             sorted[k] = p.map(f64::from);
             cell_of_point[i] = c;
         }
-        let mut offsets: Vec<[isize; 3]> = Vec::with_capacity(124);
+        let mut offsets: Vec<[isize; 3]> = Vec::with_capacity(NEIGHBOURS);
         for z in -2isize..=2 {
             for y in -2isize..=2 {
                 for x in -2isize..=2 {
@@ -399,36 +401,37 @@ impl CellGrid {
     #[inline]
     fn neighbours_of(&self, c: u32, forward: bool) -> impl Iterator<Item = u32> + '_ {
         let d = self.dense_of_cell[c as usize] as isize;
-        // Selected up front, not filtered per cell: the signs of the
-        // distance-ordered deltas alternate, a mispredicted branch each.
-        let deltas = if forward {
-            &self.forward_deltas
-        } else {
-            &self.deltas
-        };
-        deltas.iter().filter_map(move |&delta| {
+        self.deltas(forward).iter().filter_map(move |&delta| {
             // In the padded grid, two cells from any occupied cell.
             let id = self.cell_of_dense[(d + delta) as usize];
             id.checked_sub(1)
         })
     }
 
+    /// Dense steps to the cells within two cells, nearest first; with
+    /// `forward`, only the positive ones. Selected up front, not filtered
+    /// per cell: the signs of the distance-ordered deltas alternate, a
+    /// mispredicted branch each.
+    #[inline]
+    fn deltas(&self, forward: bool) -> &[isize] {
+        if forward {
+            &self.forward_deltas
+        } else {
+            &self.deltas
+        }
+    }
+
     /// [`Self::neighbours_of`] into `out`, and how many: every lookup is
     /// made and kept or not without a branch, so a cell's irregular pattern
     /// of empty neighbours costs no mispredictions.
     #[inline]
-    fn neighbours_into(&self, c: u32, forward: bool, out: &mut [u32; 124]) -> usize {
+    fn neighbours_into(&self, c: u32, forward: bool, out: &mut [u32; NEIGHBOURS]) -> usize {
         let d = self.dense_of_cell[c as usize] as isize;
-        let deltas = if forward {
-            &self.forward_deltas
-        } else {
-            &self.deltas
-        };
         let mut n = 0;
-        for &delta in deltas {
+        for &delta in self.deltas(forward) {
             // In the padded grid, two cells from any occupied cell.
             let id = self.cell_of_dense[(d + delta) as usize];
-            out[n % 124] = id.wrapping_sub(1);
+            out[n % NEIGHBOURS] = id.wrapping_sub(1);
             n += usize::from(id != 0);
         }
         n
@@ -483,7 +486,7 @@ impl CellGrid {
         let far = |gap2: f64| gap2 * (1.0 - PRUNE_MARGIN) >= eps2;
         let mut parent: Vec<u32> = (0..cells as u32).collect();
         // A cell's occupied forward (then all) neighbours.
-        let mut near = [0u32; 124];
+        let mut near = [0u32; NEIGHBOURS];
         fn find(parent: &mut [u32], mut c: u32) -> u32 {
             while parent[c as usize] != c {
                 let up = parent[parent[c as usize] as usize];

@@ -610,7 +610,6 @@ fn segment_plane_sampled(
             .collect();
         any_nondegenerate |= hyps.iter().any(Option::is_some);
         let must_reach = best.as_ref().map_or(0, |(b, _, _)| b.count);
-        let scored = &sample[..];
         let scores: Vec<Option<(Score, Vector3<f64>, f64)>> = hyps
             .par_iter()
             .with_min_len(crate::par_min_len(1))
@@ -619,7 +618,7 @@ fn segment_plane_sampled(
                 if !within_prior(&n, &prior, cos_max) {
                     return None;
                 }
-                score(scored, &n, d, opts.distance_threshold, must_reach).map(|s| (s, n, d))
+                score(&sample, &n, d, opts.distance_threshold, must_reach).map(|s| (s, n, d))
             })
             .collect();
         for (s, n, d) in scores.into_iter().flatten() {

@@ -669,27 +669,35 @@ pub fn voxel_down_sample(points: &[Point3], voxel: f64) -> Result<VoxelDown> {
 
 simd_dispatch! {
     fn points_voxels(points: &[Point3], grid: Grid) -> VoxelDown {
-        let mut voxels = Voxels::new(grid, points.len());
-        let mut voxel_of_input = vec![0u32; points.len()];
-        let mut cols = [[0f32; CHUNK]; 3];
-        for (chunk, slots) in points.chunks(CHUNK).zip(voxel_of_input.chunks_mut(CHUNK)) {
-            for (j, p) in chunk.iter().enumerate() {
-                for k in 0..3 {
-                    cols[k][j] = p[k];
-                }
-            }
-            let n = chunk.len();
-            voxels.add_chunk::<true>(
-                [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
-                &[1; CHUNK][..n],
-                Some(slots),
-            );
-        }
+        let (voxels, voxel_of_input) = add_points(points, grid);
         VoxelDown {
             points: voxels.finish(),
             voxel_of_input,
         }
     }
+}
+
+/// The voxel pass over a cloud, a chunk of coordinate columns at a time,
+/// and each point's slot - 1 (its voxel's index).
+#[inline(always)]
+fn add_points(points: &[Point3], grid: Grid) -> (Voxels, Vec<u32>) {
+    let mut voxels = Voxels::new(grid, points.len());
+    let mut voxel_of_input = vec![0u32; points.len()];
+    let mut cols = [[0f32; CHUNK]; 3];
+    for (chunk, slots) in points.chunks(CHUNK).zip(voxel_of_input.chunks_mut(CHUNK)) {
+        for (j, p) in chunk.iter().enumerate() {
+            for k in 0..3 {
+                cols[k][j] = p[k];
+            }
+        }
+        let n = chunk.len();
+        voxels.add_chunk::<true>(
+            [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
+            &[1; CHUNK][..n],
+            Some(slots),
+        );
+    }
+    (voxels, voxel_of_input)
 }
 
 /// Voxel centroids of a depth image's points and, per pixel, its voxel.
@@ -810,7 +818,9 @@ mod tests {
     }
 
     /// Brute force: group by Open3D's f64 floor, voxels in first-touch order.
-    fn reference(pts: &[Point3], voxel: f64) -> (Vec<[f64; 3]>, Vec<u32>) {
+    /// Open3D's loop: per voxel, the sequential f64 sums (x, y, z, count),
+    /// and each point's voxel.
+    fn reference_sums(pts: &[Point3], voxel: f64) -> (Vec<[f64; 4]>, Vec<u32>) {
         let lo: [f64; 3] = std::array::from_fn(|k| {
             pts.iter()
                 .map(|p| p[k] as f64)
@@ -833,12 +843,17 @@ mod tests {
             sums[slot][3] += 1.0;
             map.push(slot as u32);
         }
-        (
-            sums.iter()
-                .map(|s| [s[0] / s[3], s[1] / s[3], s[2] / s[3]])
-                .collect(),
-            map,
-        )
+        (sums, map)
+    }
+
+    /// Open3D's centroids and each point's voxel.
+    fn reference(pts: &[Point3], voxel: f64) -> (Vec<[f64; 3]>, Vec<u32>) {
+        let (sums, map) = reference_sums(pts, voxel);
+        let centroids = sums
+            .iter()
+            .map(|s| [s[0] / s[3], s[1] / s[3], s[2] / s[3]])
+            .collect();
+        (centroids, map)
     }
 
     fn check_against_reference(pts: &[Point3], voxel: f64) {
@@ -871,27 +886,8 @@ mod tests {
             })
             .collect();
         let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
-        let mut voxels = Voxels::new(grid_for(lo, hi, 0.05).unwrap(), pts.len());
-        let mut cols = [[0f32; CHUNK]; 3];
-        for chunk in pts.chunks(CHUNK) {
-            for (j, p) in chunk.iter().enumerate() {
-                for k in 0..3 {
-                    cols[k][j] = p[k];
-                }
-            }
-            let n = chunk.len();
-            let cols = [&cols[0][..n], &cols[1][..n], &cols[2][..n]];
-            voxels.add_chunk::<true>(cols, &[1; CHUNK][..n], None);
-        }
-        let (_, map) = reference(&pts, 0.05);
-        let mut want = vec![[0f64; 4]; voxels.next_slot as usize - 1];
-        for (p, &slot) in pts.iter().zip(&map) {
-            let sum = &mut want[slot as usize];
-            for k in 0..3 {
-                sum[k] += f64::from(p[k]);
-            }
-            sum[3] += 1.0;
-        }
+        let (voxels, _) = add_points(&pts, grid_for(lo, hi, 0.05).unwrap());
+        let (want, _) = reference_sums(&pts, 0.05);
         assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
     }
 
