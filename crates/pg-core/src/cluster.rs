@@ -39,6 +39,9 @@ use std::collections::VecDeque;
 const UNVISITED: i32 = -2;
 /// Cells within two cells of a cell, itself excluded: 5^3 - 1.
 const NEIGHBOURS: usize = 124;
+/// Room for [`NEIGHBOURS`] in a power of two, so that the branch-free
+/// store's index is kept in bounds by a mask, not a division by 124.
+const NEAR_SLOTS: usize = 128;
 const NOISE: i32 = -1;
 
 /// Cluster labels per point (-1 = noise) and the number of clusters.
@@ -425,13 +428,13 @@ impl CellGrid {
     /// made and kept or not without a branch, so a cell's irregular pattern
     /// of empty neighbours costs no mispredictions.
     #[inline]
-    fn neighbours_into(&self, c: u32, forward: bool, out: &mut [u32; NEIGHBOURS]) -> usize {
+    fn neighbours_into(&self, c: u32, forward: bool, out: &mut [u32; NEAR_SLOTS]) -> usize {
         let d = self.dense_of_cell[c as usize] as isize;
         let mut n = 0;
         for &delta in self.deltas(forward) {
             // In the padded grid, two cells from any occupied cell.
             let id = self.cell_of_dense[(d + delta) as usize];
-            out[n % NEIGHBOURS] = id.wrapping_sub(1);
+            out[n % NEAR_SLOTS] = id.wrapping_sub(1);
             n += usize::from(id != 0);
         }
         n
@@ -486,7 +489,7 @@ impl CellGrid {
         let far = |gap2: f64| gap2 * (1.0 - PRUNE_MARGIN) >= eps2;
         let mut parent: Vec<u32> = (0..cells as u32).collect();
         // A cell's occupied forward (then all) neighbours.
-        let mut near = [0u32; NEIGHBOURS];
+        let mut near = [0u32; NEAR_SLOTS];
         fn find(parent: &mut [u32], mut c: u32) -> u32 {
             while parent[c as usize] != c {
                 let up = parent[parent[c as usize] as usize];

@@ -315,22 +315,60 @@ struct DepthExtremes<T> {
     kept: usize,
 }
 
-/// Lanes of the per-row reductions: 16 u16 or 8 f32 fill one AVX2 register
-/// twice over, so the loops vectorise.
-const EXTREME_LANES: usize = 16;
+/// The min and max of two depth values, as the extremes pass takes them.
+trait Extreme: Copy {
+    fn lesser(self, other: Self) -> Self;
+    fn greater(self, other: Self) -> Self;
+}
+
+impl Extreme for u16 {
+    // Ord's, so the loop becomes vpminuw / vpmaxuw (a compare and a select
+    // was kept as a compare and a blend).
+    #[inline(always)]
+    fn lesser(self, other: Self) -> Self {
+        self.min(other)
+    }
+    #[inline(always)]
+    fn greater(self, other: Self) -> Self {
+        self.max(other)
+    }
+}
+
+impl Extreme for f32 {
+    // Selects: never NaN here (a NaN is not kept and becomes an identity).
+    #[inline(always)]
+    fn lesser(self, other: Self) -> Self {
+        if self < other {
+            self
+        } else {
+            other
+        }
+    }
+    #[inline(always)]
+    fn greater(self, other: Self) -> Self {
+        if self > other {
+            self
+        } else {
+            other
+        }
+    }
+}
+
+/// Pixels counted per u16 count in [`depth_extremes`], so the count
+/// vectorises at the width of the pixels.
+const COUNT_RUN: usize = 4096;
 
 /// [`DepthExtremes`] of the kept pixels of `scan` in image `d`, with `keep`
 /// deciding a pixel and `none_lo` / `none_hi` the identities of min / max.
 /// Branch-free, so it vectorises.
 #[inline(always)]
-fn depth_extremes<T: Copy + PartialOrd>(
+fn depth_extremes<T: Extreme>(
     scan: &RowScan<'_>,
     d: &[T],
     none_lo: T,
     none_hi: T,
     keep: impl Fn(T) -> bool,
 ) -> DepthExtremes<T> {
-    const L: usize = EXTREME_LANES;
     let (ncols, nrows) = (scan.cols.len(), scan.rows.len());
     let mut ex = DepthExtremes {
         col_lo: vec![none_lo; ncols],
@@ -349,33 +387,28 @@ fn depth_extremes<T: Copy + PartialOrd>(
             buf.extend(scan.cols.iter().map(|&u| d[start + u]));
             &buf[..]
         };
-        // Column extremes: one zipped pass, element-wise, so it vectorises.
-        for ((&d, clo), chi) in row.iter().zip(&mut ex.col_lo).zip(&mut ex.col_hi) {
-            let k = keep(d);
-            *clo = if k & (d < *clo) { d } else { *clo };
-            *chi = if k & (d > *chi) { d } else { *chi };
-        }
-        // Row extremes and count: L independent lanes, reduced at the end.
-        let (mut lo, mut hi, mut kept) = ([none_lo; L], [none_hi; L], [0u32; L]);
-        let mut lane = |l: usize, d: T| {
-            let k = keep(d);
-            lo[l] = if k & (d < lo[l]) { d } else { lo[l] };
-            hi[l] = if k & (d > hi[l]) { d } else { hi[l] };
-            kept[l] += u32::from(k);
-        };
-        let chunks = row.chunks_exact(L);
-        let tail = chunks.remainder();
-        for chunk in chunks {
-            for (l, &d) in chunk.iter().enumerate() {
-                lane(l, d);
+        // Column and row extremes in one zipped pass: a skipped pixel
+        // becomes the identity of min or max, so the columns are
+        // element-wise and the row is a plain min / max reduction, both of
+        // which vectorise (per-lane row accumulators spilled to the stack).
+        let (mut lo, mut hi, mut kept) = (none_lo, none_hi, 0u32);
+        let cols = (ex.col_lo.chunks_mut(COUNT_RUN)).zip(ex.col_hi.chunks_mut(COUNT_RUN));
+        for (run, (col_lo, col_hi)) in row.chunks(COUNT_RUN).zip(cols) {
+            let mut run_kept = 0u16;
+            for ((&d, clo), chi) in run.iter().zip(col_lo).zip(col_hi) {
+                let k = keep(d);
+                let (d_lo, d_hi) = (if k { d } else { none_lo }, if k { d } else { none_hi });
+                *clo = clo.lesser(d_lo);
+                *chi = chi.greater(d_hi);
+                lo = lo.lesser(d_lo);
+                hi = hi.greater(d_hi);
+                run_kept += u16::from(k);
             }
+            kept += u32::from(run_kept);
         }
-        for (l, &d) in tail.iter().enumerate() {
-            lane(l, d);
-        }
-        ex.row_lo[r] = lo.iter().fold(none_lo, |m, &d| if d < m { d } else { m });
-        ex.row_hi[r] = hi.iter().fold(none_hi, |m, &d| if d > m { d } else { m });
-        ex.kept += kept.iter().sum::<u32>() as usize;
+        ex.row_lo[r] = lo;
+        ex.row_hi[r] = hi;
+        ex.kept += kept as usize;
     }
     ex
 }
