@@ -486,8 +486,19 @@ simd_dispatch! {
         let blocks = n / BLOCK;
         for blk in 0..blocks {
             let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
-            for (k, ((x, y), z)) in (blk * BLOCK..).zip(cols) {
-                [*x, *y, *z] = point(k);
+            // The gather's branch on `ix` per block, not per point.
+            let block = blk * BLOCK..(blk + 1) * BLOCK;
+            match ix {
+                Some(ix) => {
+                    for (&i, ((x, y), z)) in ix[block].iter().zip(cols) {
+                        [*x, *y, *z] = points[i as usize];
+                    }
+                }
+                None => {
+                    for (p, ((x, y), z)) in points[block].iter().zip(cols) {
+                        [*x, *y, *z] = *p;
+                    }
+                }
             }
             let mut flags = [false; BLOCK];
             for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {

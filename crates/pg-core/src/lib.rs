@@ -80,6 +80,18 @@ pub fn as_points<'a>(flat: &'a [f32], arg: &'static str) -> Result<&'a [Point3]>
     Ok(unsafe { std::slice::from_raw_parts(flat.as_ptr().cast::<Point3>(), flat.len() / 3) })
 }
 
+simd_dispatch! {
+    /// Whether any value is NaN or infinite: an OR of "exponent all ones"
+    /// over every value (the SIMD build's reduction is 8 lanes wide).
+    fn any_non_finite(values: &[f32]) -> bool {
+        const EXP: u32 = 0x7f80_0000;
+        values
+            .iter()
+            .fold(0u32, |acc, c| acc | u32::from(c.to_bits() & EXP == EXP))
+            != 0
+    }
+}
+
 /// Check that every coordinate is finite; NaN or inf would poison every
 /// downstream sum, so the public entry points reject them up front.
 ///
@@ -88,12 +100,7 @@ pub fn as_points<'a>(flat: &'a [f32], arg: &'static str) -> Result<&'a [Point3]>
 pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
     // Fast path: OR of "exponent all ones" over every coordinate, branch-free
     // so it vectorises; only a bad cloud pays for the search below.
-    const EXP: u32 = 0x7f80_0000;
-    let bad = points
-        .as_flattened()
-        .iter()
-        .fold(0u32, |acc, c| acc | u32::from(c.to_bits() & EXP == EXP));
-    if bad == 0 {
+    if !any_non_finite(points.as_flattened()) {
         return Ok(());
     }
     match points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
