@@ -333,34 +333,44 @@ impl CellGrid {
                 (c[2] * dy + c[1]) * dx + c[0]
             })
             .collect();
-        // Counting sort by dense cell; cells numbered in dense order.
+        // Counting sort by cell. Cells are numbered in the order the points
+        // first touch them, in one branch-free pass (a scan of the dense
+        // grid for occupied cells cost more than the points' own passes;
+        // no result depends on the numbering, see `dbscan`).
         let mut cell_of_dense = vec![0u32; cells];
-        for &d in &dense {
-            cell_of_dense[d as usize] += 1;
+        let mut dense_of_cell = vec![0u32; points.len() + 1];
+        let mut count = vec![0u32; points.len() + 1];
+        let mut cell_of_point = vec![0u32; points.len()];
+        let mut next = 0u32;
+        for (&d, cell) in dense.iter().zip(&mut cell_of_point) {
+            let id = cell_of_dense[d as usize];
+            let is_new = id == 0;
+            // Ids are stored plus one (0: an empty cell).
+            let id = if is_new { next + 1 } else { id };
+            cell_of_dense[d as usize] = id;
+            // Written for an old cell too: the same value again.
+            dense_of_cell[(id - 1) as usize] = d;
+            next += u32::from(is_new);
+            count[(id - 1) as usize] += 1;
+            *cell = id - 1;
         }
-        let mut start = Vec::new();
-        let mut dense_of_cell = Vec::new();
+        let n_cells = next as usize;
+        dense_of_cell.truncate(n_cells);
+        let mut start = Vec::with_capacity(n_cells + 1);
         let mut total = 0u32;
-        for (d, slot) in cell_of_dense.iter_mut().enumerate() {
-            if *slot != 0 {
-                start.push(total);
-                dense_of_cell.push(d as u32);
-                total += *slot;
-                *slot = start.len() as u32;
-            }
+        for &c in &count[..n_cells] {
+            start.push(total);
+            total += c;
         }
         start.push(total);
-        let mut fill: Vec<u32> = start[..start.len() - 1].to_vec();
+        let mut fill: Vec<u32> = start[..n_cells].to_vec();
         let mut order = vec![0u32; points.len()];
         let mut sorted = vec![[0f64; 3]; points.len()];
-        let mut cell_of_point = vec![0u32; points.len()];
-        for (i, (&d, p)) in dense.iter().zip(points).enumerate() {
-            let c = cell_of_dense[d as usize] - 1;
+        for (i, (&c, p)) in cell_of_point.iter().zip(points).enumerate() {
             let k = fill[c as usize] as usize;
             fill[c as usize] += 1;
             order[k] = i as u32;
             sorted[k] = p.map(f64::from);
-            cell_of_point[i] = c;
         }
         let mut offsets: Vec<[isize; 3]> = Vec::with_capacity(NEIGHBOURS);
         for z in -2isize..=2 {
