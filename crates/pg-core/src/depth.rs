@@ -306,7 +306,8 @@ pub(crate) struct ScanBounds {
 }
 
 /// Per column and per row, the smallest and largest kept depth (raw
-/// sensor units or metres), and the count of kept pixels.
+/// sensor units, or the bit patterns of depths in metres), and the count of
+/// kept pixels.
 struct DepthExtremes<T> {
     col_lo: Vec<T>,
     col_hi: Vec<T>,
@@ -315,59 +316,22 @@ struct DepthExtremes<T> {
     kept: usize,
 }
 
-/// The min and max of two depth values, as the extremes pass takes them.
-trait Extreme: Copy {
-    fn lesser(self, other: Self) -> Self;
-    fn greater(self, other: Self) -> Self;
-}
-
-impl Extreme for u16 {
-    // Ord's, so the loop becomes vpminuw / vpmaxuw (a compare and a select
-    // was kept as a compare and a blend).
-    #[inline(always)]
-    fn lesser(self, other: Self) -> Self {
-        self.min(other)
-    }
-    #[inline(always)]
-    fn greater(self, other: Self) -> Self {
-        self.max(other)
-    }
-}
-
-impl Extreme for f32 {
-    // Selects: never NaN here (a NaN is not kept and becomes an identity).
-    #[inline(always)]
-    fn lesser(self, other: Self) -> Self {
-        if self < other {
-            self
-        } else {
-            other
-        }
-    }
-    #[inline(always)]
-    fn greater(self, other: Self) -> Self {
-        if self > other {
-            self
-        } else {
-            other
-        }
-    }
-}
-
 /// Pixels counted per u16 count in [`depth_extremes`], so the count
-/// vectorises at the width of the pixels.
+/// vectorises at the width of u16 depths.
 const COUNT_RUN: usize = 4096;
 
-/// [`DepthExtremes`] of the kept pixels of `scan` in image `d`, with `keep`
-/// deciding a pixel and `none_lo` / `none_hi` the identities of min / max.
-/// Branch-free, so it vectorises.
+/// [`DepthExtremes`] of the kept pixels of `scan` in image `d`: `key` tells
+/// whether a pixel is kept and its depth as an integer that orders as the
+/// depth does; `none_lo` / `none_hi` are the identities of min / max.
+/// Branch-free, and on integers, so it vectorises (min and max of floats
+/// stay scalar without fast-math).
 #[inline(always)]
-fn depth_extremes<T: Extreme>(
+fn depth_extremes<D: Copy, T: Copy + Ord>(
     scan: &RowScan<'_>,
-    d: &[T],
+    d: &[D],
     none_lo: T,
     none_hi: T,
-    keep: impl Fn(T) -> bool,
+    key: impl Fn(D) -> (bool, T),
 ) -> DepthExtremes<T> {
     let (ncols, nrows) = (scan.cols.len(), scan.rows.len());
     let mut ex = DepthExtremes {
@@ -389,19 +353,19 @@ fn depth_extremes<T: Extreme>(
         };
         // Column and row extremes in one zipped pass: a skipped pixel
         // becomes the identity of min or max, so the columns are
-        // element-wise and the row is a plain min / max reduction, both of
-        // which vectorise (per-lane row accumulators spilled to the stack).
+        // element-wise and the row a plain min / max reduction; LLVM
+        // vectorises both and keeps the row's lanes in registers.
         let (mut lo, mut hi, mut kept) = (none_lo, none_hi, 0u32);
         let cols = (ex.col_lo.chunks_mut(COUNT_RUN)).zip(ex.col_hi.chunks_mut(COUNT_RUN));
         for (run, (col_lo, col_hi)) in row.chunks(COUNT_RUN).zip(cols) {
             let mut run_kept = 0u16;
             for ((&d, clo), chi) in run.iter().zip(col_lo).zip(col_hi) {
-                let k = keep(d);
+                let (k, d) = key(d);
                 let (d_lo, d_hi) = (if k { d } else { none_lo }, if k { d } else { none_hi });
-                *clo = clo.lesser(d_lo);
-                *chi = chi.greater(d_hi);
-                lo = lo.lesser(d_lo);
-                hi = hi.greater(d_hi);
+                *clo = (*clo).min(d_lo);
+                *chi = (*chi).max(d_hi);
+                lo = lo.min(d_lo);
+                hi = hi.max(d_hi);
                 run_kept += u16::from(k);
             }
             kept += u32::from(run_kept);
@@ -416,13 +380,16 @@ fn depth_extremes<T: Extreme>(
 simd_dispatch! {
     fn u16_extremes(scan: &RowScan<'_>, d: &[u16]) -> DepthExtremes<u16> {
         let (lo, hi) = scan.raw_interval();
-        depth_extremes(scan, d, u16::MAX, 0, |r| (r >= lo) & (r <= hi))
+        depth_extremes(scan, d, u16::MAX, 0, |r| ((r >= lo) & (r <= hi), r))
     }
 }
 
 simd_dispatch! {
-    fn f32_extremes(scan: &RowScan<'_>, d: &[f32]) -> DepthExtremes<f32> {
-        depth_extremes(scan, d, f32::INFINITY, f32::NEG_INFINITY, |z| scan.keep(z))
+    /// On the depths' bit patterns: a kept depth is positive and finite,
+    /// and those order as their values. The identities are the patterns of
+    /// NaN and +0, which `keep` rejects, as `bounds_from` needs.
+    fn f32_extremes(scan: &RowScan<'_>, d: &[f32]) -> DepthExtremes<u32> {
+        depth_extremes(scan, d, u32::MAX, 0, |z| (scan.keep(z), z.to_bits()))
     }
 }
 
@@ -480,7 +447,7 @@ impl RowScan<'_> {
             }
             DepthImage::F32(d) => {
                 let ex = f32_extremes(self, d);
-                self.bounds_from(&ex, |z| z)
+                self.bounds_from(&ex, f32::from_bits)
             }
         }
     }
