@@ -338,8 +338,9 @@ impl CellGrid {
         // grid for occupied cells cost more than the points' own passes;
         // no result depends on the numbering, see `dbscan`).
         let mut cell_of_dense = vec![0u32; cells];
-        let mut dense_of_cell = vec![0u32; points.len() + 1];
-        let mut count = vec![0u32; points.len() + 1];
+        // At most one cell per point.
+        let mut dense_of_cell = vec![0u32; points.len()];
+        let mut count = vec![0u32; points.len()];
         let mut cell_of_point = vec![0u32; points.len()];
         let mut next = 0u32;
         for (&d, cell) in dense.iter().zip(&mut cell_of_point) {

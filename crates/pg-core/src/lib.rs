@@ -98,8 +98,7 @@ simd_dispatch! {
 /// # Errors
 /// [`PgError::InvalidArgument`] naming `arg` and the first bad point.
 pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
-    // Fast path: OR of "exponent all ones" over every coordinate, branch-free
-    // so it vectorises; only a bad cloud pays for the search below.
+    // Only a bad cloud pays for the search below.
     if !any_non_finite(points.as_flattened()) {
         return Ok(());
     }
