@@ -477,17 +477,13 @@ simd_dispatch! {
             }
             depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
         };
-        let point = |k: usize| match ix {
-            Some(ix) => points[ix[k] as usize],
-            None => points[k],
-        };
         let mut keep = Vec::with_capacity(n / 8 + 8);
         let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
-        let blocks = n / BLOCK;
-        for blk in 0..blocks {
+        for start in (0..n).step_by(BLOCK) {
+            let block = start..(start + BLOCK).min(n);
+            let len = block.len();
             let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
             // The gather's branch on `ix` per block, not per point.
-            let block = blk * BLOCK..(blk + 1) * BLOCK;
             match ix {
                 Some(ix) => {
                     for (&i, ((x, y), z)) in ix[block].iter().zip(cols) {
@@ -500,20 +496,16 @@ simd_dispatch! {
                     }
                 }
             }
+            // All 64 lanes (a fixed count vectorises best); past the end of
+            // a last, short block they hold an earlier block's points and
+            // their flags are cleared.
             let mut flags = [false; BLOCK];
             for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
                 *f = outside(x, y, z);
             }
-            crate::simd::push_flagged(&mut keep, (blk * BLOCK) as u32, &flags);
+            flags[len..].fill(false);
+            crate::simd::push_flagged(&mut keep, start as u32, &flags);
         }
-        keep.extend(
-            (blocks * BLOCK..n)
-                .filter(|&k| {
-                    let [x, y, z] = point(k);
-                    outside(x, y, z)
-                })
-                .map(|k| k as u32),
-        );
         keep
     }
 }
