@@ -24,9 +24,11 @@
 //!   Open3D's f64 division. z, whose quantised depths land on cell
 //!   boundaries often, is divided in f64 outright. Either way the cell is
 //!   exactly Open3D's `floor`;
-//! - then scalar passes without data-dependent branches split the points
-//!   into runs of consecutive same-voxel points (consecutive pixels of a
-//!   depth image mostly share a voxel), find each run's slot (super-cells
+//! - then the points are split into runs of consecutive same-voxel points
+//!   (consecutive pixels of a depth image mostly share a voxel): a
+//!   vectorised comparison of each key with the one before it, then a
+//!   scalar pass for the chunk's prefix sums. Scalar passes without
+//!   data-dependent branches then find each run's slot (super-cells
 //!   of 4 x 4 x 4 voxels, answered from a small cache in L1, each with a
 //!   dense block of 64 slots), and add each run's sum — a difference of two
 //!   prefix sums of the chunk — to its voxel (`Voxels`).
@@ -42,8 +44,11 @@
 //! so would bands of rows merged from threads); a prefix over the whole
 //! cloud would reach 10^5 m on a depth frame, and round.
 //!
-//! Pixels without depth join the current run with zero weight, so they cost
-//! no branch.
+//! Pixels without depth get a key of their own ([`NO_KEY`]) and weight 0:
+//! they join the current run without adding to it, and the point after them
+//! starts a new run, whatever its voxel. Splitting a run changes no sum (the
+//! sums are exact) and no voxel order (a voxel's slot is found again), and
+//! it lets the run heads be found without carrying the last valid key.
 
 use crate::depth::{DepthImage, DepthOptions, Intrinsics, RowScan, ScanBounds};
 use crate::linalg::{floor_i64, fold_mul, MAX_CELL};
@@ -75,6 +80,9 @@ struct KeyLanes {
     /// The coordinates and the point's weight (1, or 0 for a point to
     /// skip), for the prefix sums: one 4-lane conversion and add each.
     quad: Box<[[f32; 4]; CHUNK]>,
+    /// 1 where a run starts: a valid point whose key differs from the
+    /// point before it (a skipped point has [`NO_KEY`]).
+    head: Box<[u64; CHUNK]>,
 }
 
 impl KeyLanes {
@@ -86,6 +94,7 @@ impl KeyLanes {
             cells_x: Box::new([0; CHUNK]),
             cells_y: Box::new([0; CHUNK]),
             quad: Box::new([[0.0; 4]; CHUNK]),
+            head: Box::new([0; CHUNK]),
         }
     }
 }
@@ -248,6 +257,7 @@ impl Grid {
             cells_x,
             cells_y,
             quad,
+            head: _,
         } = lanes;
         let [xs, ys, zs] = cols.map(|c| &c[..len]);
         let outs = (cells_x[..len].iter_mut().zip(&mut cells_y[..len]))
@@ -267,8 +277,8 @@ impl Grid {
         // on a 4 mm boundary every fourth raw value, too often for a quick
         // quotient's re-check; the divider runs beside the other work.
         let outs = keys[..len].iter_mut().zip(&mut line_local[..len]);
-        let ins = cells_x[..len].iter().zip(&cells_y[..len]).zip(zs);
-        for ((key, ll), ((&cx, &cy), &z)) in outs.zip(ins) {
+        let ins = (cells_x[..len].iter().zip(&cells_y[..len])).zip(zs.iter().zip(&valid[..len]));
+        for ((key, ll), ((&cx, &cy), (&z, &weight))) in outs.zip(ins) {
             let q = (f64::from(z) - self.origin[2]) / self.voxel;
             let q = if q > 0.0 { q } else { 0.0 };
             let q = if q < MAX_CELL as f64 {
@@ -279,8 +289,9 @@ impl Grid {
             // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64 ones.
             // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
             let cz = unsafe { q.to_int_unchecked::<i32>() } as u32;
-            *key =
+            let cell_key =
                 (u64::from(cx) << self.shift[0]) | (u64::from(cy) << self.shift[1]) | u64::from(cz);
+            *key = if weight != 0 { cell_key } else { NO_KEY };
             *ll |= line_local_of(cz, 2);
         }
     }
@@ -377,8 +388,8 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 ///
 /// Points go through lean loops per chunk (see [`Voxels::add_chunk`]):
 /// over the points, the heads of runs of consecutive same-voxel points
-/// (consecutive pixels mostly share a voxel: a run is about 2.5 points), and
-/// the chunk's prefix sums;
+/// (consecutive pixels mostly share a voxel: a run is about 2.5 points),
+/// then the chunk's prefix sums;
 /// over the runs, the block of each run's super-cell (misses, a few percent,
 /// listed and answered after the loop, so that no call sits in it; the runs
 /// of a chunk that miss on the same super-cell probe the table once); over the
@@ -400,7 +411,8 @@ struct Voxels {
     /// no push.
     sums: Vec<[f64; 4]>,
     next_slot: u32,
-    /// Key of the last valid point ([`NO_KEY`] before the first).
+    /// Key of the last point ([`NO_KEY`] for a skipped one, and before the
+    /// first).
     last_key: u64,
     /// Slot of the current (open) run; 0, the scratch slot, before the first.
     prev_slot: u32,
@@ -479,7 +491,7 @@ impl Voxels {
     /// its run's).
     ///
     /// Lean loops instead of one heavy one: (1) over the points, run heads
-    /// (a valid point whose key differs from the last valid point's) and the
+    /// (a valid point whose key differs from the point before it), then the
     /// chunk's prefix sums; (2) over the runs, the block of each one's
     /// super-cell; (3) a slot each; (4) each run's sum into its voxel.
     #[inline(always)]
@@ -490,6 +502,9 @@ impl Voxels {
         slot_of_point: Option<&mut [u32]>,
     ) {
         let len = cols[0].len().min(CHUNK);
+        if len == 0 {
+            return;
+        }
         self.grid.chunk_keys(cols, valid, &mut self.lanes);
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
@@ -512,46 +527,67 @@ impl Voxels {
         if self.sums.len() < needed {
             self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
         }
-        // (1) Run heads and the chunk's prefix sums before them. The two
-        // writes are unconditional and only kept (n advanced) at a head;
-        // n <= j < CHUNK. The prefix sums restart at every chunk, which
-        // keeps them exact (module doc), so the runs' sums are exact too.
-        let mut last = self.last_key;
+        // (1) Run heads, in a loop that vectorises (a skipped point's key is
+        // NO_KEY, module doc), then the chunk's prefix sums before them. The
+        // two writes per point are unconditional and only kept (n advanced)
+        // at a head; n <= j < CHUNK. Two points per step, so that the sum
+        // carried from step to step takes one add per two points: the
+        // prefix sums are exact (they restart at every chunk, module doc),
+        // so adding a pair's sum gives the same bits as adding its points in
+        // turn, and the runs' sums are exact too.
+        let lanes = &mut self.lanes;
+        let keys = &lanes.keys[..len];
+        lanes.head[0] = u64::from((keys[0] != NO_KEY) & (keys[0] != self.last_key));
+        for ((head, &key), &before) in lanes.head[1..len].iter_mut().zip(&keys[1..]).zip(keys) {
+            *head = u64::from((key != NO_KEY) & (key != before));
+        }
+        self.last_key = keys[len - 1];
         let mut prefix = [0f64; 4];
         let runs = &mut *self.runs;
         let mut n = 0;
-        #[allow(clippy::needless_range_loop)]
-        for j in 0..len {
-            let is_valid = ALL_VALID || valid[j] != 0;
-            let key = self.lanes.keys[j];
-            runs.at[n % CHUNK] = j as u32;
+        let add = |a: [f64; 4], b: [f64; 4]| -> [f64; 4] { std::array::from_fn(|k| a[k] + b[k]) };
+        let pairs = lanes.quad[..len]
+            .chunks_exact(2)
+            .zip(lanes.head[..len].chunks_exact(2));
+        for (j, (quad, head)) in pairs.enumerate() {
+            let (w0, w1) = (quad[0].map(f64::from), quad[1].map(f64::from));
+            runs.at[n % CHUNK] = 2 * j as u32;
             runs.prefix[n % CHUNK] = prefix;
-            n += usize::from(is_valid & (key != last));
-            last = if is_valid { key } else { last };
-            let w = self.lanes.quad[j].map(f64::from);
-            for k in 0..4 {
-                prefix[k] += w[k];
-            }
+            n += head[0] as usize;
+            runs.at[n % CHUNK] = 2 * j as u32 + 1;
+            runs.prefix[n % CHUNK] = add(prefix, w0);
+            n += head[1] as usize;
+            prefix = add(prefix, add(w0, w1));
         }
-        self.last_key = last;
+        if len % 2 == 1 {
+            runs.at[n % CHUNK] = len as u32 - 1;
+            runs.prefix[n % CHUNK] = prefix;
+            n += lanes.head[len - 1] as usize;
+            prefix = add(prefix, lanes.quad[len - 1].map(f64::from));
+        }
         // (2) The block of each run's super-cell: from the cache, with the
         // misses (a few percent of runs) listed, then answered from the
         // table. A miss is a call, which would make a loop around it keep
         // its state on the stack.
         let lanes = &self.lanes;
         let super_mask = self.grid.super_mask();
+        // n <= len <= CHUNK; said again so that the slices below need no
+        // bounds checks.
+        let n = n.min(CHUNK);
         let mut misses = 0;
-        for i in 0..n {
-            let j = runs.at[i] as usize % CHUNK;
+        let outs = runs.block[..n].iter_mut().zip(&mut runs.local[..n]);
+        for (i, (&at, (block, local))) in runs.at[..n].iter().zip(outs).enumerate() {
+            let j = at as usize % CHUNK;
             // The super-cell key plus one (0 marks an empty cache line).
             let tagged = (lanes.keys[j] & super_mask) + 1;
             let line_local = lanes.line_local[j];
-            let (cached, block) = self.cache[line_local as usize % SUPER_CACHE];
-            runs.block[i] = block;
-            runs.local[i] = (line_local >> LOCAL_AT) & 63;
-            runs.misses[misses] = i as u32;
+            let cached;
+            (cached, *block) = self.cache[line_local as usize % SUPER_CACHE];
+            *local = (line_local >> LOCAL_AT) & 63;
+            runs.misses[misses % CHUNK] = i as u32;
             misses += usize::from(cached != tagged);
         }
+        let misses = misses.min(CHUNK);
         for &i in &runs.misses[..misses] {
             let i = i as usize % CHUNK;
             let j = runs.at[i] as usize % CHUNK;
@@ -573,8 +609,9 @@ impl Voxels {
         }
         // (3) A slot per run, without a data-dependent branch.
         let mut next = self.next_slot;
-        for i in 0..n {
-            let entry = &mut self.blocks[runs.block[i] as usize][runs.local[i] as usize % 64];
+        let ins = runs.block[..n].iter().zip(&runs.local[..n]);
+        for ((&block, &local), run_slot) in ins.zip(&mut runs.slot[..n]) {
+            let entry = &mut self.blocks[block as usize][local as usize % 64];
             let is_new = *entry == 0;
             let slot = if is_new { next } else { *entry };
             // Written back even when it was there: the store's address is
@@ -584,7 +621,7 @@ impl Voxels {
             // lookups behind each other's loads).
             *entry = slot;
             next += u32::from(is_new);
-            runs.slot[i] = slot;
+            *run_slot = slot;
         }
         // (4) Each run adds the difference of the prefix sums at its ends to
         // its voxel: the run open from the last chunk its points before the
