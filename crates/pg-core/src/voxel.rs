@@ -393,12 +393,12 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// over the runs, the block of each run's super-cell (misses, a few percent,
 /// listed and answered after the loop, so that no call sits in it; the runs
 /// of a chunk that miss on the same super-cell probe the table once); over the
-/// runs, a slot per run, with no data-dependent branch (the slot of a new
-/// voxel is a select, and the block entry is written back either way); and
-/// over the runs again, each run adds the prefix sum at its end minus the
-/// one at its start to its voxel. So the lookup is paid per run, not
-/// per point, and no loop waits on store-to-load forwarding of a per-point
-/// sum or mispredicts a branch per run.
+/// runs again, a slot per run, with no data-dependent branch (the slot of a
+/// new voxel is a select, and the block entry is written back either way),
+/// and, a step behind, each run adds the prefix sum at its end minus the one
+/// at its start to its voxel. So the lookup is paid per run, not per point,
+/// and no loop waits on store-to-load forwarding of a per-point sum or
+/// mispredicts a branch per run.
 struct Voxels {
     grid: Grid,
     supers: BlockTable,
@@ -493,7 +493,7 @@ impl Voxels {
     /// Lean loops instead of one heavy one: (1) over the points, run heads
     /// (a valid point whose key differs from the point before it), then the
     /// chunk's prefix sums; (2) over the runs, the block of each one's
-    /// super-cell; (3) a slot each; (4) each run's sum into its voxel.
+    /// super-cell; (3) a slot each and (4) each run's sum into its voxel.
     #[inline(always)]
     fn add_chunk<const ALL_VALID: bool>(
         &mut self,
@@ -607,39 +607,15 @@ impl Voxels {
                 )
             };
         }
-        // (3) A slot per run, without a data-dependent branch.
+        // (3) A slot per run, without a data-dependent branch, and (4) the
+        // sum of the run before it into its voxel: the difference of the
+        // prefix sums at its ends. That run's slot was found a step earlier,
+        // so the read-modify-write of its sum does not wait on this step's
+        // lookup. The first run is the one open from the last chunk (its
+        // points before the first head), the last the one still open at the
+        // end of the chunk (its points so far).
         let mut next = self.next_slot;
-        let ins = runs.block[..n].iter().zip(&runs.local[..n]);
-        for ((&block, &local), run_slot) in ins.zip(&mut runs.slot[..n]) {
-            let entry = &mut self.blocks[block as usize][local as usize % 64];
-            let is_new = *entry == 0;
-            let slot = if is_new { next } else { *entry };
-            // Written back even when it was there: the store's address is
-            // then known before the load completes, so the next run's
-            // lookup need not wait on it (storing only a new voxel's entry,
-            // at an address chosen by the load, made the CPU serialise the
-            // lookups behind each other's loads).
-            *entry = slot;
-            next += u32::from(is_new);
-            *run_slot = slot;
-        }
-        // (4) Each run adds the difference of the prefix sums at its ends to
-        // its voxel: the run open from the last chunk its points before the
-        // first head, the run still open at the end its points so far. Apart
-        // from (3), so that its read-modify-writes do not stall the slot loop.
         let mut slot = self.prev_slot;
-        if let Some(out) = slot_of_point {
-            // Points before the first head continue the previous run (slot 0
-            // is the scratch run of leading skipped points: index 0 then).
-            let mut from = 0;
-            let mut run_slot = slot;
-            for (&at, &head_slot) in runs.at[..n].iter().zip(&runs.slot[..n]) {
-                let to = at as usize;
-                out[from..to].fill(run_slot.saturating_sub(1));
-                (from, run_slot) = (to, head_slot);
-            }
-            out[from..len].fill(run_slot.saturating_sub(1));
-        }
         let mut start = [0f64; 4];
         let sums = &mut self.sums;
         let mut add_run = |slot: u32, end_prefix: [f64; 4], start: [f64; 4]| {
@@ -648,11 +624,35 @@ impl Voxels {
             let voxel = &mut sums[slot as usize];
             *voxel = std::array::from_fn(|k| voxel[k] + run[k]);
         };
-        for (&head_prefix, &head_slot) in runs.prefix[..n].iter().zip(&runs.slot[..n]) {
+        let ins = (runs.block[..n].iter().zip(&runs.local[..n])).zip(&runs.prefix[..n]);
+        for (((&block, &local), &head_prefix), run_slot) in ins.zip(&mut runs.slot[..n]) {
+            let entry = &mut self.blocks[block as usize][local as usize % 64];
+            let is_new = *entry == 0;
+            let head_slot = if is_new { next } else { *entry };
+            // Written back even when it was there: the store's address is
+            // then known before the load completes, so the next run's
+            // lookup need not wait on it (storing only a new voxel's entry,
+            // at an address chosen by the load, made the CPU serialise the
+            // lookups behind each other's loads).
+            *entry = head_slot;
+            next += u32::from(is_new);
+            *run_slot = head_slot;
             add_run(slot, head_prefix, start);
             (slot, start) = (head_slot, head_prefix);
         }
         add_run(slot, prefix, start);
+        if let Some(out) = slot_of_point {
+            // Points before the first head continue the previous run (slot 0
+            // is the scratch run of leading skipped points: index 0 then).
+            let mut from = 0;
+            let mut run_slot = self.prev_slot;
+            for (&at, &head_slot) in runs.at[..n].iter().zip(&runs.slot[..n]) {
+                let to = at as usize;
+                out[from..to].fill(run_slot.saturating_sub(1));
+                (from, run_slot) = (to, head_slot);
+            }
+            out[from..len].fill(run_slot.saturating_sub(1));
+        }
         self.prev_slot = slot;
         self.next_slot = next;
     }
