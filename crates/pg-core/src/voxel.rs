@@ -23,7 +23,9 @@
 //!   few others (0.03 % of the bench frame's points) are redone with
 //!   Open3D's f64 division. z, whose quantised depths land on cell
 //!   boundaries often, is divided in f64 outright. Either way the cell is
-//!   exactly Open3D's `floor`;
+//!   exactly Open3D's `floor`. A key is a `u32` when the grid's three
+//!   fields fit in 31 bits (most frames: 4 mm voxels over 8 m), so the key
+//!   loops run eight lanes wide, and a `u64` otherwise;
 //! - then the points are split into runs of consecutive same-voxel points
 //!   (consecutive pixels of a depth image mostly share a voxel): a
 //!   vectorised comparison of each key with the one before it, then a
@@ -44,7 +46,7 @@
 //! so would bands of rows merged from threads); a prefix over the whole
 //! cloud would reach 10^5 m on a depth frame, and round.
 //!
-//! Pixels without depth get a key of their own ([`NO_KEY`]) and weight 0:
+//! Pixels without depth get a key of their own ([`Key::NONE`]) and weight 0:
 //! they join the current run without adding to it, and the point after them
 //! starts a new run, whatever its voxel. Splitting a run changes no sum (the
 //! sums are exact) and no voxel order (a voxel's slot is found again), and
@@ -70,8 +72,8 @@ const CHUNK: usize = 512;
 /// LOCAL_AT`: the line of its super-cell in the direct-mapped cache and the
 /// voxel's index in the super-cell's block. Computed in the vectorised key
 /// loops, so the scalar loops do not take the key apart.
-struct KeyLanes {
-    keys: Box<[u64; CHUNK]>,
+struct KeyLanes<K> {
+    keys: Box<[K; CHUNK]>,
     close: Box<[u32; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
     /// The point's x and y cells.
@@ -81,20 +83,20 @@ struct KeyLanes {
     /// skip), for the prefix sums: one 4-lane conversion and add each.
     quad: Box<[[f32; 4]; CHUNK]>,
     /// 1 where a run starts: a valid point whose key differs from the
-    /// point before it (a skipped point has [`NO_KEY`]).
-    head: Box<[u64; CHUNK]>,
+    /// point before it (a skipped point has [`Key::NONE`]).
+    head: Box<[K; CHUNK]>,
 }
 
-impl KeyLanes {
+impl<K: Key> KeyLanes<K> {
     fn new() -> Self {
         Self {
-            keys: Box::new([0; CHUNK]),
+            keys: Box::new([K::ZERO; CHUNK]),
             close: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
             cells_x: Box::new([0; CHUNK]),
             cells_y: Box::new([0; CHUNK]),
             quad: Box::new([[0.0; 4]; CHUNK]),
-            head: Box::new([0; CHUNK]),
+            head: Box::new([K::ZERO; CHUNK]),
         }
     }
 }
@@ -124,8 +126,8 @@ struct Grid {
     origin: [f64; 3],
     voxel: f64,
     /// Key = (cx << shift[0]) | (cy << shift[1]) | cz, each field as wide as
-    /// the grid needs (at least 2 bits, for [`SlotMap`]; at most 21:
-    /// [`MAX_CELL`]).
+    /// the grid needs (at least 2 bits, for the super-cells; at most 20:
+    /// [`MAX_CELL`]), in a `u32` or `u64` ([`Key`]).
     shift: [u32; 2],
     /// Width of each key field.
     bits: [u32; 3],
@@ -236,11 +238,6 @@ impl Grid {
         floor_i64((f64::from(x) - self.origin[axis]) / self.voxel)
     }
 
-    #[inline]
-    fn key(&self, c: [i64; 3]) -> u64 {
-        ((c[0] as u64) << self.shift[0]) | ((c[1] as u64) << self.shift[1]) | (c[2] as u64)
-    }
-
     /// Keys of a chunk of points given as coordinate columns, into
     /// `keys[..len]`, in two loops that vectorise: x and y in f32, eight
     /// lanes wide; then z, by Open3D's f64 division, and the keys. Only
@@ -248,7 +245,7 @@ impl Grid {
     /// garbage keys, which the caller ignores; `valid` (0 or 1 per point)
     /// becomes the weight lane of `lanes.quad`.
     #[inline(always)]
-    fn chunk_keys(&self, cols: [&[f32]; 3], valid: &[u8], lanes: &mut KeyLanes) {
+    fn chunk_keys<K: Key>(&self, cols: [&[f32]; 3], valid: &[u8], lanes: &mut KeyLanes<K>) {
         let len = cols[0].len().min(CHUNK);
         let KeyLanes {
             keys,
@@ -289,17 +286,25 @@ impl Grid {
             // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64 ones.
             // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
             let cz = unsafe { q.to_int_unchecked::<i32>() } as u32;
-            let cell_key =
-                (u64::from(cx) << self.shift[0]) | (u64::from(cy) << self.shift[1]) | u64::from(cz);
-            *key = if weight != 0 { cell_key } else { NO_KEY };
+            let cell_key = K::of_cells([cx, cy, cz], self.shift);
+            *key = if weight != 0 { cell_key } else { K::NONE };
             *ll |= line_local_of(cz, 2);
         }
     }
 
     /// The exact key of point `p`, with Open3D's division.
     #[inline(never)]
-    fn exact_key(&self, p: [f32; 3]) -> u64 {
-        self.key(std::array::from_fn(|k| self.exact(p[k], k)))
+    fn exact_key<K: Key>(&self, p: [f32; 3]) -> K {
+        // In range for a point of the grid: 0 <= cell < 2^bits.
+        K::of_cells(
+            std::array::from_fn(|k| self.exact(p[k], k) as u32),
+            self.shift,
+        )
+    }
+
+    /// Whether keys fit in a `u32` below [`Key::NONE`].
+    fn fits_u32(&self) -> bool {
+        self.bits.iter().sum::<u32>() <= 31
     }
 }
 
@@ -399,7 +404,7 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// at its start to its voxel. So the lookup is paid per run, not per point,
 /// and no loop waits on store-to-load forwarding of a per-point sum or
 /// mispredicts a branch per run.
-struct Voxels {
+struct Voxels<K> {
     grid: Grid,
     supers: BlockTable,
     /// Per block, the slot of each of its 64 voxels (0: not seen yet).
@@ -411,18 +416,64 @@ struct Voxels {
     /// no push.
     sums: Vec<[f64; 4]>,
     next_slot: u32,
-    /// Key of the last point ([`NO_KEY`] for a skipped one, and before the
+    /// Key of the last point ([`Key::NONE`] for a skipped one, and before the
     /// first).
-    last_key: u64,
+    last_key: K,
     /// Slot of the current (open) run; 0, the scratch slot, before the first.
     prev_slot: u32,
     /// The runs starting in the current chunk.
     runs: Box<Runs>,
-    lanes: KeyLanes,
+    lanes: KeyLanes<K>,
 }
 
-/// No voxel key: keys are below 2^63 ([`MAX_CELL`] fields).
-const NO_KEY: u64 = u64::MAX;
+/// The integer of a voxel key ([`Grid`]): `u32` when the grid's three
+/// fields fit in 31 bits (most frames), so that the loops over keys run
+/// eight lanes to an AVX2 register, else `u64` (fields of up to 20 bits,
+/// [`MAX_CELL`]).
+trait Key: Copy + Eq + std::fmt::Debug {
+    /// No voxel's key: all ones (keys are below 2^31, or 2^60).
+    const NONE: Self;
+    const ZERO: Self;
+    /// The key of cells `c` (each below 2^bits) with fields at `shift`.
+    fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self;
+    /// 1 or 0.
+    fn of_flag(flag: bool) -> Self;
+    fn widen(self) -> u64;
+}
+
+impl Key for u32 {
+    const NONE: Self = u32::MAX;
+    const ZERO: Self = 0;
+    #[inline(always)]
+    fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self {
+        (c[0] << shift[0]) | (c[1] << shift[1]) | c[2]
+    }
+    #[inline(always)]
+    fn of_flag(flag: bool) -> Self {
+        u32::from(flag)
+    }
+    #[inline(always)]
+    fn widen(self) -> u64 {
+        u64::from(self)
+    }
+}
+
+impl Key for u64 {
+    const NONE: Self = u64::MAX;
+    const ZERO: Self = 0;
+    #[inline(always)]
+    fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self {
+        (u64::from(c[0]) << shift[0]) | (u64::from(c[1]) << shift[1]) | u64::from(c[2])
+    }
+    #[inline(always)]
+    fn of_flag(flag: bool) -> Self {
+        u64::from(flag)
+    }
+    #[inline(always)]
+    fn widen(self) -> u64 {
+        self
+    }
+}
 
 /// The runs of same-voxel points starting in the current chunk, by field
 /// (each loop over them touches only the fields it needs).
@@ -440,7 +491,7 @@ struct Runs {
     misses: [u32; CHUNK],
 }
 
-impl Voxels {
+impl<K: Key> Voxels<K> {
     /// A pass over at most `max_points` points.
     fn new(grid: Grid, max_points: usize) -> Self {
         Self {
@@ -450,7 +501,7 @@ impl Voxels {
             grid,
             sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
             next_slot: 1,
-            last_key: NO_KEY,
+            last_key: K::NONE,
             prev_slot: 0,
             runs: Box::new(Runs {
                 at: [0; CHUNK],
@@ -517,7 +568,7 @@ impl Voxels {
                 if ALL_VALID || valid[j] != 0 {
                     let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
                     lanes.keys[j] = key;
-                    lanes.line_local[j] = self.grid.line_local(key);
+                    lanes.line_local[j] = self.grid.line_local(key.widen());
                 }
             });
         }
@@ -528,7 +579,7 @@ impl Voxels {
             self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
         }
         // (1) Run heads, in a loop that vectorises (a skipped point's key is
-        // NO_KEY, module doc), then the chunk's prefix sums before them. The
+        // Key::NONE, module doc), then the chunk's prefix sums before them. The
         // two writes per point are unconditional and only kept (n advanced)
         // at a head; n <= j < CHUNK. Two points per step, so that the sum
         // carried from step to step takes one add per two points: the
@@ -537,9 +588,9 @@ impl Voxels {
         // turn, and the runs' sums are exact too.
         let lanes = &mut self.lanes;
         let keys = &lanes.keys[..len];
-        lanes.head[0] = u64::from((keys[0] != NO_KEY) & (keys[0] != self.last_key));
+        lanes.head[0] = K::of_flag((keys[0] != K::NONE) & (keys[0] != self.last_key));
         for ((head, &key), &before) in lanes.head[1..len].iter_mut().zip(&keys[1..]).zip(keys) {
-            *head = u64::from((key != NO_KEY) & (key != before));
+            *head = K::of_flag((key != K::NONE) & (key != before));
         }
         self.last_key = keys[len - 1];
         let mut prefix = [0f64; 4];
@@ -553,16 +604,16 @@ impl Voxels {
             let (w0, w1) = (quad[0].map(f64::from), quad[1].map(f64::from));
             runs.at[n % CHUNK] = 2 * j as u32;
             runs.prefix[n % CHUNK] = prefix;
-            n += head[0] as usize;
+            n += head[0].widen() as usize;
             runs.at[n % CHUNK] = 2 * j as u32 + 1;
             runs.prefix[n % CHUNK] = add(prefix, w0);
-            n += head[1] as usize;
+            n += head[1].widen() as usize;
             prefix = add(prefix, add(w0, w1));
         }
         if len % 2 == 1 {
             runs.at[n % CHUNK] = len as u32 - 1;
             runs.prefix[n % CHUNK] = prefix;
-            n += lanes.head[len - 1] as usize;
+            n += lanes.head[len - 1].widen() as usize;
             prefix = add(prefix, lanes.quad[len - 1].map(f64::from));
         }
         // (2) The block of each run's super-cell: from the cache, with the
@@ -579,7 +630,7 @@ impl Voxels {
         for (i, (&at, (block, local))) in runs.at[..n].iter().zip(outs).enumerate() {
             let j = at as usize % CHUNK;
             // The super-cell key plus one (0 marks an empty cache line).
-            let tagged = (lanes.keys[j] & super_mask) + 1;
+            let tagged = (lanes.keys[j].widen() & super_mask) + 1;
             let line_local = lanes.line_local[j];
             let cached;
             (cached, *block) = self.cache[line_local as usize % SUPER_CACHE];
@@ -592,7 +643,7 @@ impl Voxels {
             let i = i as usize % CHUNK;
             let j = runs.at[i] as usize % CHUNK;
             let line = lanes.line_local[j] as usize % SUPER_CACHE;
-            let super_key = lanes.keys[j] & super_mask;
+            let super_key = lanes.keys[j].widen() & super_mask;
             // An earlier miss of this chunk may have brought the super-cell in.
             let (cached, block) = self.cache[line];
             runs.block[i] = if cached == super_key + 1 {
@@ -706,9 +757,15 @@ pub fn voxel_down_sample(points: &[Point3], voxel: f64) -> Result<VoxelDown> {
 
 simd_dispatch! {
     fn points_voxels(points: &[Point3], grid: Grid) -> VoxelDown {
-        let (voxels, voxel_of_input) = add_points(points, grid);
+        let (points, voxel_of_input) = if grid.fits_u32() {
+            let (voxels, voxel_of_input) = add_points::<u32>(points, grid);
+            (voxels.finish(), voxel_of_input)
+        } else {
+            let (voxels, voxel_of_input) = add_points::<u64>(points, grid);
+            (voxels.finish(), voxel_of_input)
+        };
         VoxelDown {
-            points: voxels.finish(),
+            points,
             voxel_of_input,
         }
     }
@@ -717,7 +774,7 @@ simd_dispatch! {
 /// The voxel pass over a cloud, a chunk of coordinate columns at a time,
 /// and each point's slot - 1 (its voxel's index).
 #[inline(always)]
-fn add_points(points: &[Point3], grid: Grid) -> (Voxels, Vec<u32>) {
+fn add_points<K: Key>(points: &[Point3], grid: Grid) -> (Voxels<K>, Vec<u32>) {
     let mut voxels = Voxels::new(grid, points.len());
     let mut voxel_of_input = vec![0u32; points.len()];
     let mut cols = [[0f32; CHUNK]; 3];
@@ -773,8 +830,6 @@ fn depth_voxels(
     voxel: f64,
     pixel_map: bool,
 ) -> Result<DepthVoxels> {
-    let ncols = scan.cols.len();
-    let mut z_row = vec![0f32; ncols];
     let bounds = scan.point_bounds();
     let Some(ScanBounds { lo, hi, kept: seen }) = bounds else {
         return Ok(DepthVoxels {
@@ -790,7 +845,27 @@ fn depth_voxels(
             "back-projects to non-finite points (depth too large for the ray slopes)",
         ));
     }
-    let mut voxels = Voxels::new(grid_for(lo, hi, voxel)?, seen);
+    let grid = grid_for(lo, hi, voxel)?;
+    Ok(if grid.fits_u32() {
+        depth_pass::<u32>(scan, grid, seen, pixel_count, pixel_map)
+    } else {
+        depth_pass::<u64>(scan, grid, seen, pixel_count, pixel_map)
+    })
+}
+}
+
+/// The voxel pass of [`depth_voxels`] over the rows, with `K` keys.
+#[inline(always)]
+fn depth_pass<K: Key>(
+    scan: &RowScan<'_>,
+    grid: Grid,
+    seen: usize,
+    pixel_count: usize,
+    pixel_map: bool,
+) -> DepthVoxels {
+    let ncols = scan.cols.len();
+    let mut z_row = vec![0f32; ncols];
+    let mut voxels = Voxels::<K>::new(grid, seen);
     let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
     let mut valid = vec![0u8; ncols];
@@ -819,11 +894,10 @@ fn depth_voxels(
             }
         }
     }
-    Ok(DepthVoxels {
+    DepthVoxels {
         points: voxels.finish(),
         voxel_of_pixel: map,
-    })
-}
+    }
 }
 
 #[cfg(test)]
@@ -923,9 +997,37 @@ mod tests {
             })
             .collect();
         let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
-        let (voxels, _) = add_points(&pts, grid_for(lo, hi, 0.05).unwrap());
         let (want, _) = reference_sums(&pts, 0.05);
+        let (voxels, _) = add_points::<u32>(&pts, grid_for(lo, hi, 0.05).unwrap());
         assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
+        let (voxels, _) = add_points::<u64>(&pts, grid_for(lo, hi, 0.05).unwrap());
+        assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
+    }
+
+    /// The two key widths give the same voxels, sums and map; and a grid too
+    /// wide for 31 bits takes the `u64` keys and still matches brute force.
+    #[test]
+    fn key_widths_agree() {
+        let mut rng = crate::TestRng(5);
+        let pts: Vec<Point3> = (0..20_000)
+            .map(|_| [rng.f64() * 2.0, rng.f64() - 0.5, 0.3 + rng.f64()].map(|c| c as f32))
+            .collect();
+        let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
+        let grid = || grid_for(lo, hi, 0.01).unwrap();
+        assert!(grid().fits_u32());
+        let (narrow, narrow_map) = add_points::<u32>(&pts, grid());
+        let (wide, wide_map) = add_points::<u64>(&pts, grid());
+        assert_eq!(narrow_map, wide_map);
+        assert_eq!(
+            narrow.sums[..narrow.next_slot as usize],
+            wide.sums[..wide.next_slot as usize]
+        );
+        // 1 km along x at 1 mm: 20 bits for x alone.
+        let mut far = pts.clone();
+        far.push([1000.0, 0.0, 0.5]);
+        let (lo, hi) = crate::linalg::bounds(&far).unwrap();
+        assert!(!grid_for(lo, hi, 0.001).unwrap().fits_u32());
+        check_against_reference(&far, 0.001);
     }
 
     #[test]
