@@ -24,7 +24,7 @@
 //!   Open3D's f64 division. z, whose quantised depths land on cell
 //!   boundaries often, is divided in f64 outright. Either way the cell is
 //!   exactly Open3D's `floor`. A key is a `u32` when the grid's three
-//!   fields fit in 31 bits (most frames: 4 mm voxels over 8 m), so the key
+//!   fields fit in 31 bits (most frames: 4 mm voxels, 4 m on each axis), so the key
 //!   loops run eight lanes wide, and a `u64` otherwise;
 //! - then the points are split into runs of consecutive same-voxel points
 //!   (consecutive pixels of a depth image mostly share a voxel): a
@@ -46,7 +46,7 @@
 //! so would bands of rows merged from threads); a prefix over the whole
 //! cloud would reach 10^5 m on a depth frame, and round.
 //!
-//! Pixels without depth get a key of their own ([`Key::NONE`]) and weight 0:
+//! Pixels without depth get a key of their own (`Key::NONE`) and weight 0:
 //! they join the current run without adding to it, and the point after them
 //! starts a new run, whatever its voxel. Splitting a run changes no sum (the
 //! sums are exact) and no voxel order (a voxel's slot is found again), and
