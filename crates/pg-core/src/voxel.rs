@@ -76,9 +76,8 @@ struct KeyLanes<K> {
     keys: Box<[K; CHUNK]>,
     close: Box<[u32; CHUNK]>,
     line_local: Box<[u32; CHUNK]>,
-    /// The point's x and y cells.
-    cells_x: Box<[u32; CHUNK]>,
-    cells_y: Box<[u32; CHUNK]>,
+    /// The key of the point's x and y cells with a z cell of 0.
+    xy: Box<[K; CHUNK]>,
     /// The coordinates and the point's weight (1, or 0 for a point to
     /// skip), for the prefix sums: one 4-lane conversion and add each.
     quad: Box<[[f32; 4]; CHUNK]>,
@@ -93,8 +92,7 @@ impl<K: Key> KeyLanes<K> {
             keys: Box::new([K::ZERO; CHUNK]),
             close: Box::new([0; CHUNK]),
             line_local: Box::new([0; CHUNK]),
-            cells_x: Box::new([0; CHUNK]),
-            cells_y: Box::new([0; CHUNK]),
+            xy: Box::new([K::ZERO; CHUNK]),
             quad: Box::new([[0.0; 4]; CHUNK]),
             head: Box::new([K::ZERO; CHUNK]),
         }
@@ -251,21 +249,20 @@ impl Grid {
             keys,
             close,
             line_local,
-            cells_x,
-            cells_y,
+            xy,
             quad,
             head: _,
         } = lanes;
         let [xs, ys, zs] = cols.map(|c| &c[..len]);
-        let outs = (cells_x[..len].iter_mut().zip(&mut cells_y[..len]))
+        let outs = (xy[..len].iter_mut())
             .zip(&mut close[..len])
             .zip(&mut line_local[..len])
             .zip(&mut quad[..len]);
         let ins = xs.iter().zip(ys).zip(zs.iter().zip(&valid[..len]));
-        for (((((out_x, out_y), near), ll), four), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
+        for ((((out_xy, near), ll), four), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
             let (cx, near_x) = self.quick[0].cell(x);
             let (cy, near_y) = self.quick[1].cell(y);
-            (*out_x, *out_y) = (cx, cy);
+            *out_xy = K::of_cells([cx, cy, 0], self.shift);
             *near = u32::from(near_x | near_y);
             *ll = line_local_of(cx, 0) | line_local_of(cy, 1);
             *four = [x, y, z, f32::from(weight)];
@@ -274,8 +271,8 @@ impl Grid {
         // on a 4 mm boundary every fourth raw value, too often for a quick
         // quotient's re-check; the divider runs beside the other work.
         let outs = keys[..len].iter_mut().zip(&mut line_local[..len]);
-        let ins = (cells_x[..len].iter().zip(&cells_y[..len])).zip(zs.iter().zip(&valid[..len]));
-        for ((key, ll), ((&cx, &cy), (&z, &weight))) in outs.zip(ins) {
+        let ins = xy[..len].iter().zip(zs.iter().zip(&valid[..len]));
+        for ((key, ll), (&xy, (&z, &weight))) in outs.zip(ins) {
             let q = (f64::from(z) - self.origin[2]) / self.voxel;
             let q = if q > 0.0 { q } else { 0.0 };
             let q = if q < MAX_CELL as f64 {
@@ -286,7 +283,7 @@ impl Grid {
             // i32, not i64: AVX2 converts f64 <-> i32 lanes, not i64 ones.
             // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
             let cz = unsafe { q.to_int_unchecked::<i32>() } as u32;
-            let cell_key = K::of_cells([cx, cy, cz], self.shift);
+            let cell_key = xy.with_z(cz);
             *key = if weight != 0 { cell_key } else { K::NONE };
             *ll |= line_local_of(cz, 2);
         }
@@ -436,6 +433,8 @@ trait Key: Copy + Eq + std::fmt::Debug {
     const ZERO: Self;
     /// The key of cells `c` (each below 2^bits) with fields at `shift`.
     fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self;
+    /// This key (of z cell 0) with z cell `cz` instead.
+    fn with_z(self, cz: u32) -> Self;
     /// 1 or 0.
     fn of_flag(flag: bool) -> Self;
     fn widen(self) -> u64;
@@ -447,6 +446,10 @@ impl Key for u32 {
     #[inline(always)]
     fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self {
         (c[0] << shift[0]) | (c[1] << shift[1]) | c[2]
+    }
+    #[inline(always)]
+    fn with_z(self, cz: u32) -> Self {
+        self | cz
     }
     #[inline(always)]
     fn of_flag(flag: bool) -> Self {
@@ -464,6 +467,10 @@ impl Key for u64 {
     #[inline(always)]
     fn of_cells(c: [u32; 3], shift: [u32; 2]) -> Self {
         (u64::from(c[0]) << shift[0]) | (u64::from(c[1]) << shift[1]) | u64::from(c[2])
+    }
+    #[inline(always)]
+    fn with_z(self, cz: u32) -> Self {
+        self | u64::from(cz)
     }
     #[inline(always)]
     fn of_flag(flag: bool) -> Self {
