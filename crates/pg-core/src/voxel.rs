@@ -385,7 +385,7 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// Voxel key -> slot is two levels: a hash table of super-cells of
 /// 4 x 4 x 4 voxels ([`BlockTable`]), each owning a dense block of 64 slots.
 /// Consecutive points are neighbouring voxels, nearly always in a super-cell
-/// seen a moment ago: a direct-mapped cache of 1024 super-cells (16 KiB, in L1)
+/// seen a moment ago: a direct-mapped cache of 1024 super-cells (8 or 16 KiB, in L1)
 /// answers those, and the table is only probed on a cache miss.
 ///
 /// Points go through lean loops per chunk (see [`Voxels::add_chunk`]):
@@ -406,8 +406,9 @@ struct Voxels<K> {
     supers: BlockTable,
     /// Per block, the slot of each of its 64 voxels (0: not seen yet).
     blocks: Vec<[u32; 64]>,
-    /// (super-cell key + 1, block); 0 is an empty entry.
-    cache: Box<[(u64, u32); SUPER_CACHE]>,
+    /// (super-cell key + 1, block); 0 is an empty entry. The tag is a `K`:
+    /// below 2^31 + 1 for `u32` keys.
+    cache: Box<[(K, u32); SUPER_CACHE]>,
     /// Per slot: sum of x, y, z and the count, in f64 like Open3D. Before a
     /// chunk it is grown to hold a new voxel per point, so a new slot needs
     /// no push.
@@ -438,6 +439,8 @@ trait Key: Copy + Eq + std::fmt::Debug {
     /// 1 or 0.
     fn of_flag(flag: bool) -> Self;
     fn widen(self) -> u64;
+    /// The low bits of `x` (a key, or a super-cell's key plus one).
+    fn narrow(x: u64) -> Self;
 }
 
 impl Key for u32 {
@@ -459,6 +462,10 @@ impl Key for u32 {
     fn widen(self) -> u64 {
         u64::from(self)
     }
+    #[inline(always)]
+    fn narrow(x: u64) -> Self {
+        x as u32
+    }
 }
 
 impl Key for u64 {
@@ -479,6 +486,10 @@ impl Key for u64 {
     #[inline(always)]
     fn widen(self) -> u64 {
         self
+    }
+    #[inline(always)]
+    fn narrow(x: u64) -> Self {
+        x
     }
 }
 
@@ -504,7 +515,7 @@ impl<K: Key> Voxels<K> {
         Self {
             supers: BlockTable::with_capacity(max_points / 64 + 16),
             blocks: Vec::with_capacity(max_points / 64 + 16),
-            cache: Box::new([(0, 0); SUPER_CACHE]),
+            cache: Box::new([(K::ZERO, 0); SUPER_CACHE]),
             grid,
             sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
             next_slot: 1,
@@ -528,7 +539,7 @@ impl<K: Key> Voxels<K> {
     fn block_miss(
         supers: &mut BlockTable,
         blocks: &mut Vec<[u32; 64]>,
-        cache: &mut [(u64, u32); SUPER_CACHE],
+        cache: &mut [(K, u32); SUPER_CACHE],
         super_key: u64,
         line: usize,
     ) -> u32 {
@@ -537,7 +548,7 @@ impl<K: Key> Voxels<K> {
         if block == fresh {
             blocks.push([0; 64]);
         }
-        cache[line] = (super_key + 1, block);
+        cache[line] = (K::narrow(super_key + 1), block);
         block
     }
 
@@ -637,7 +648,7 @@ impl<K: Key> Voxels<K> {
         for (i, (&at, (block, local))) in runs.at[..n].iter().zip(outs).enumerate() {
             let j = at as usize % CHUNK;
             // The super-cell key plus one (0 marks an empty cache line).
-            let tagged = (lanes.keys[j].widen() & super_mask) + 1;
+            let tagged = K::narrow((lanes.keys[j].widen() & super_mask) + 1);
             let line_local = lanes.line_local[j];
             let cached;
             (cached, *block) = self.cache[line_local as usize % SUPER_CACHE];
@@ -653,7 +664,7 @@ impl<K: Key> Voxels<K> {
             let super_key = lanes.keys[j].widen() & super_mask;
             // An earlier miss of this chunk may have brought the super-cell in.
             let (cached, block) = self.cache[line];
-            runs.block[i] = if cached == super_key + 1 {
+            runs.block[i] = if cached == K::narrow(super_key + 1) {
                 block
             } else {
                 Self::block_miss(
