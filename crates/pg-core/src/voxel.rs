@@ -314,22 +314,33 @@ struct BlockTable {
     entries: Vec<(u64, u32)>,
     mask: usize,
     len: usize,
+    /// The key's field shifts ([`Grid`]).
+    shift: [u32; 2],
 }
 
 impl BlockTable {
-    /// A table for about `n` keys (it grows past 70 % load).
-    fn with_capacity(n: usize) -> Self {
+    /// A table for about `n` keys (it grows past 70 % load) of `grid`.
+    fn with_capacity(n: usize, shift: [u32; 2]) -> Self {
         let size = (n + n / 2).max(16).next_power_of_two();
         Self {
             entries: vec![(0, 0); size],
             mask: size - 1,
             len: 0,
+            shift,
         }
     }
 
+    /// The first entry to probe for a super-cell: a multiplicative hash of
+    /// all but the low two bits of its x, which pick the entry in a group
+    /// of four (a 64-byte line). Most lookups are of a super-cell new to the
+    /// table, and an image row meets its new ones mostly along x: four in a
+    /// row then share a cache line instead of each missing the cache.
     #[inline]
     fn home(&self, key: u64) -> usize {
-        (fold_mul(key, 0x9E37_79B9_7F4A_7C15) >> 20) as usize & self.mask
+        let x_low_at = self.shift[0] + 2;
+        let x_low = (key >> x_low_at) & 3;
+        let group = fold_mul(key & !(3 << x_low_at), 0x9E37_79B9_7F4A_7C15) >> 20;
+        (group << 2 | x_low) as usize & self.mask
     }
 
     /// The block of `key`, inserting `next` (and returning it) if absent.
@@ -355,7 +366,10 @@ impl BlockTable {
 
     #[cold]
     fn grow(&mut self) {
-        let old = std::mem::replace(self, Self::with_capacity(2 * self.entries.len()));
+        let old = std::mem::replace(
+            self,
+            Self::with_capacity(2 * self.entries.len(), self.shift),
+        );
         for &(k, block) in &old.entries {
             if k != 0 {
                 let mut i = self.home(k - 1);
@@ -513,7 +527,7 @@ impl<K: Key> Voxels<K> {
     /// A pass over at most `max_points` points.
     fn new(grid: Grid, max_points: usize) -> Self {
         Self {
-            supers: BlockTable::with_capacity(max_points / 64 + 16),
+            supers: BlockTable::with_capacity(max_points / 64 + 16, grid.shift),
             blocks: Vec::with_capacity(max_points / 64 + 16),
             cache: Box::new([(K::ZERO, 0); SUPER_CACHE]),
             grid,
