@@ -531,7 +531,11 @@ impl<K: Key> Voxels<K> {
             blocks: Vec::with_capacity(max_points / 64 + 16),
             cache: Box::new([(K::ZERO, 0); SUPER_CACHE]),
             grid,
-            sums: vec![[0.0; 4]; (max_points / 6).max(CHUNK) + 1],
+            sums: {
+                let mut sums = Vec::with_capacity((max_points / 6).max(CHUNK) + 1);
+                sums.push([0.0; 4]);
+                sums
+            },
             next_slot: 1,
             last_key: K::NONE,
             prev_slot: 0,
@@ -604,11 +608,12 @@ impl<K: Key> Voxels<K> {
                 }
             });
         }
-        // Room for every point of the chunk being a new voxel; zeroed as
-        // needed (amortised), not for the whole cloud up front.
+        // Room for every point of the chunk being a new voxel, zeroed here
+        // (in cache, just before the runs add to it), not for the whole
+        // cloud up front: a 2 MB memset on the bench frame, 3 % of the pass.
         let needed = self.next_slot as usize + len;
         if self.sums.len() < needed {
-            self.sums.resize(needed.max(2 * self.sums.len()), [0.0; 4]);
+            self.sums.resize(needed, [0.0; 4]);
         }
         // (1) Run heads, in a loop that vectorises (a skipped point's key is
         // Key::NONE, module doc), then the chunk's prefix sums before them. The
