@@ -229,7 +229,9 @@ fn inlier_pass(
 ) -> InlierPass {
     let plane = PlaneF32::new(n, d, thr);
     let shift3 = [shift.x, shift.y, shift.z];
-    let mut inliers = Vec::with_capacity(points.len());
+    // 4 spare slots for the AVX2 kernel's last store (its `reserve` would
+    // otherwise reallocate, copying the whole empty capacity).
+    let mut inliers = Vec::with_capacity(points.len() + 4);
     let mut lanes: MomentLanes = [[0.0; 4]; 9];
     let quads = &points[..points.len() / 4 * 4];
     if has_avx2() {

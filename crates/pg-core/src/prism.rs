@@ -125,7 +125,9 @@ simd_dispatch! {
         // Blocks of 64 points as coordinate columns first (a transpose), so
         // the test is a plain loop over columns that vectorises 8 wide.
         const BLOCK: usize = 64;
-        let mut out = Vec::new();
+        // Room for every point: reserved, not touched, so no candidate's push
+        // reallocates (and copies) the list.
+        let mut out = Vec::with_capacity(points.len());
         let blocks = points.chunks_exact(BLOCK);
         let tail = blocks.len() * BLOCK;
         let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
