@@ -306,24 +306,24 @@ impl Grid {
 }
 
 /// Open-addressing (linear probing) map from a super-cell key to its block.
-/// Cheaper than a general hash map for this one job: keys are `u64` below
-/// 2^63 and nothing is ever removed. Keys are stored plus one so that a
-/// zeroed (calloc) table is empty.
-struct BlockTable {
+/// Cheaper than a general hash map for this one job: keys are below 2^31
+/// (`u32`) or 2^60 (`u64`) and nothing is ever removed. Keys are stored plus
+/// one so that a zeroed (calloc) table is empty.
+struct BlockTable<K> {
     /// (key + 1, block); key + 1 == 0 marks an empty entry.
-    entries: Vec<(u64, u32)>,
+    entries: Vec<(K, u32)>,
     mask: usize,
     len: usize,
     /// The key's field shifts ([`Grid`]).
     shift: [u32; 2],
 }
 
-impl BlockTable {
+impl<K: Key> BlockTable<K> {
     /// A table for about `n` keys (it grows past 70 % load) of `grid`.
     fn with_capacity(n: usize, shift: [u32; 2]) -> Self {
         let size = (n + n / 2).max(16).next_power_of_two();
         Self {
-            entries: vec![(0, 0); size],
+            entries: vec![(K::ZERO, 0); size],
             mask: size - 1,
             len: 0,
             shift,
@@ -345,14 +345,14 @@ impl BlockTable {
 
     /// The block of `key`, inserting `next` (and returning it) if absent.
     fn get_or_insert(&mut self, key: u64, next: u32) -> u32 {
-        let tagged = key + 1;
+        let tagged = K::narrow(key + 1);
         let mut i = self.home(key);
         loop {
             let (k, block) = self.entries[i];
             if k == tagged {
                 return block;
             }
-            if k == 0 {
+            if k == K::ZERO {
                 self.entries[i] = (tagged, next);
                 self.len += 1;
                 if 10 * self.len > 7 * self.entries.len() {
@@ -371,9 +371,9 @@ impl BlockTable {
             Self::with_capacity(2 * self.entries.len(), self.shift),
         );
         for &(k, block) in &old.entries {
-            if k != 0 {
-                let mut i = self.home(k - 1);
-                while self.entries[i].0 != 0 {
+            if k != K::ZERO {
+                let mut i = self.home(k.widen() - 1);
+                while self.entries[i].0 != K::ZERO {
                     i = (i + 1) & self.mask;
                 }
                 self.entries[i] = (k, block);
@@ -417,7 +417,7 @@ const SUPER_CACHE: usize = 1 << (LINE_BITS[0] + LINE_BITS[1] + LINE_BITS[2]);
 /// mispredicts a branch per run.
 struct Voxels<K> {
     grid: Grid,
-    supers: BlockTable,
+    supers: BlockTable<K>,
     /// Per block, the slot of each of its 64 voxels (0: not seen yet).
     blocks: Vec<[u32; 64]>,
     /// (super-cell key + 1, block); 0 is an empty entry. The tag is a `K`:
@@ -555,7 +555,7 @@ impl<K: Key> Voxels<K> {
     /// of the fields it touches, so the miss loop can hold the key lanes).
     #[inline(never)]
     fn block_miss(
-        supers: &mut BlockTable,
+        supers: &mut BlockTable<K>,
         blocks: &mut Vec<[u32; 64]>,
         cache: &mut [(K, u32); SUPER_CACHE],
         super_key: u64,
