@@ -239,11 +239,11 @@ impl Grid {
     /// Keys of a chunk of points given as coordinate columns, into
     /// `keys[..len]`, in two loops that vectorise: x and y in f32, eight
     /// lanes wide; then z, by Open3D's f64 division, and the keys. Only
-    /// valid points must be finite and inside the grid; the others get
-    /// garbage keys, which the caller ignores; `valid` (0 or 1 per point)
-    /// becomes the weight lane of `lanes.quad`.
+    /// points of weight 1 must be finite and inside the grid; those of
+    /// weight 0 get [`Key::NONE`]. `weight` becomes the last lane of
+    /// `lanes.quad`.
     #[inline(always)]
-    fn chunk_keys<K: Key>(&self, cols: [&[f32]; 3], valid: &[u8], lanes: &mut KeyLanes<K>) {
+    fn chunk_keys<K: Key>(&self, cols: [&[f32]; 3], weight: &[f32], lanes: &mut KeyLanes<K>) {
         let len = cols[0].len().min(CHUNK);
         let KeyLanes {
             keys,
@@ -258,20 +258,20 @@ impl Grid {
             .zip(&mut close[..len])
             .zip(&mut line_local[..len])
             .zip(&mut quad[..len]);
-        let ins = xs.iter().zip(ys).zip(zs.iter().zip(&valid[..len]));
+        let ins = xs.iter().zip(ys).zip(zs.iter().zip(&weight[..len]));
         for ((((out_xy, near), ll), four), ((&x, &y), (&z, &weight))) in outs.zip(ins) {
             let (cx, near_x) = self.quick[0].cell(x);
             let (cy, near_y) = self.quick[1].cell(y);
             *out_xy = K::of_cells([cx, cy, 0], self.shift);
             *near = u32::from(near_x | near_y);
             *ll = line_local_of(cx, 0) | line_local_of(cy, 1);
-            *four = [x, y, z, f32::from(weight)];
+            *four = [x, y, z, weight];
         }
         // z by Open3D's division itself: depth quantised in 1 mm steps lands
         // on a 4 mm boundary every fourth raw value, too often for a quick
         // quotient's re-check; the divider runs beside the other work.
         let outs = keys[..len].iter_mut().zip(&mut line_local[..len]);
-        let ins = xy[..len].iter().zip(zs.iter().zip(&valid[..len]));
+        let ins = xy[..len].iter().zip(zs.iter().zip(&weight[..len]));
         for ((key, ll), (&xy, (&z, &weight))) in outs.zip(ins) {
             let q = (f64::from(z) - self.origin[2]) / self.voxel;
             let q = if q > 0.0 { q } else { 0.0 };
@@ -284,7 +284,7 @@ impl Grid {
             // SAFETY: 0 <= q <= MAX_CELL < 2^31, not NaN.
             let cz = unsafe { q.to_int_unchecked::<i32>() } as u32;
             let cell_key = xy.with_z(cz);
-            *key = if weight != 0 { cell_key } else { K::NONE };
+            *key = if weight != 0.0 { cell_key } else { K::NONE };
             *ll |= line_local_of(cz, 2);
         }
     }
@@ -571,9 +571,10 @@ impl<K: Key> Voxels<K> {
     }
 
     /// Add a chunk of at most [`CHUNK`] points, given as coordinate columns;
-    /// `valid[j] == 0` marks a point to skip (its coordinates must be 0, so
-    /// that it can join the current run with zero weight), 1 a point to
-    /// keep; `ALL_VALID` promises that all are 1. With
+    /// `weight[j] == 0.0` marks a point to skip (its coordinates must be 0,
+    /// so that it can join the current run without adding to it), 1.0 a
+    /// point to keep (as f32, the lane the prefix sums count with); with
+    /// `ALL_VALID`, all are 1. With
     /// `slot_of_point`, it receives each point's slot (a skipped point gets
     /// its run's).
     ///
@@ -585,14 +586,14 @@ impl<K: Key> Voxels<K> {
     fn add_chunk<const ALL_VALID: bool>(
         &mut self,
         cols: [&[f32]; 3],
-        valid: &[u8],
+        weight: &[f32],
         slot_of_point: Option<&mut [u32]>,
     ) {
         let len = cols[0].len().min(CHUNK);
         if len == 0 {
             return;
         }
-        self.grid.chunk_keys(cols, valid, &mut self.lanes);
+        self.grid.chunk_keys(cols, weight, &mut self.lanes);
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
         // Rare: a quick quotient too close to an integer to trust, redone
@@ -601,7 +602,7 @@ impl<K: Key> Voxels<K> {
             let mask = simd::bit_mask(flags.iter().map(|&c| c != 0));
             simd::for_each_bit(mask, |b| {
                 let j = block * 64 + b as usize;
-                if ALL_VALID || valid[j] != 0 {
+                if ALL_VALID || weight[j] != 0.0 {
                     let key = self.grid.exact_key([xs[j], ys[j], zs[j]]);
                     lanes.keys[j] = key;
                     lanes.line_local[j] = self.grid.line_local(key.widen());
@@ -824,7 +825,7 @@ fn add_points<K: Key>(points: &[Point3], grid: Grid) -> (Voxels<K>, Vec<u32>) {
         let n = chunk.len();
         voxels.add_chunk::<true>(
             [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
-            &[1; CHUNK][..n],
+            &[1.0; CHUNK][..n],
             Some(slots),
         );
     }
@@ -905,7 +906,7 @@ fn depth_pass<K: Key>(
     let mut voxels = Voxels::<K>::new(grid, seen);
     let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
-    let mut valid = vec![0u8; ncols];
+    let mut weight = vec![0f32; ncols];
     let mut slots = vec![0u32; ncols];
     for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
         scan.fill_z(v, &mut z_row);
@@ -914,20 +915,20 @@ fn depth_pass<K: Key>(
             // No-data pixels become the origin of the camera, weight 0.
             let z = if keep { z_row[i] } else { 0.0 };
             (x_row[i], y_row[i], z_row[i]) = (scan.x_of_u[i] * z, y_of_v * z, z);
-            valid[i] = u8::from(keep);
+            weight[i] = if keep { 1.0 } else { 0.0 };
         }
         for start in (0..ncols).step_by(CHUNK) {
             let end = (start + CHUNK).min(ncols);
             voxels.add_chunk::<false>(
                 [&x_row[start..end], &y_row[start..end], &z_row[start..end]],
-                &valid[start..end],
+                &weight[start..end],
                 map.is_some().then_some(&mut slots[start..end]),
             );
         }
         if let Some(map) = map.as_mut() {
             let row = scan.row_start(v);
-            for ((&u, &slot), &keep) in scan.cols.iter().zip(&slots).zip(&valid) {
-                map[row + u] = if keep != 0 { slot as i32 } else { -1 };
+            for ((&u, &slot), &w) in scan.cols.iter().zip(&slots).zip(&weight) {
+                map[row + u] = if w != 0.0 { slot as i32 } else { -1 };
             }
         }
     }
