@@ -332,9 +332,10 @@ impl<K: Key> BlockTable<K> {
 
     /// The first entry to probe for a super-cell: a multiplicative hash of
     /// all but the low two bits of its x, which pick the entry in a group
-    /// of four (a 64-byte line). Most lookups are of a super-cell new to the
-    /// table, and an image row meets its new ones mostly along x: four in a
-    /// row then share a cache line instead of each missing the cache.
+    /// of four (32 or 64 bytes, within one cache line). Most lookups are of
+    /// a super-cell new to the table, and an image row meets its new ones
+    /// mostly along x: four in a row then share a cache line instead of
+    /// each missing the cache.
     #[inline]
     fn home(&self, key: u64) -> usize {
         let x_low_at = self.shift[0] + 2;
