@@ -522,6 +522,9 @@ struct Runs {
     slot: [u32; CHUNK],
     /// The runs whose super-cell missed the cache.
     misses: [u32; CHUNK],
+    /// With a slot per point wanted: the slot of the run open from the last
+    /// chunk, then each run's.
+    slot_of_run: [u32; CHUNK + 1],
 }
 
 impl<K: Key> Voxels<K> {
@@ -547,6 +550,7 @@ impl<K: Key> Voxels<K> {
                 local: [0; CHUNK],
                 slot: [0; CHUNK],
                 misses: [0; CHUNK],
+                slot_of_run: [0; CHUNK + 1],
             }),
             lanes: KeyLanes::new(),
         }
@@ -732,16 +736,18 @@ impl<K: Key> Voxels<K> {
         }
         add_run(slot, prefix, start);
         if let Some(out) = slot_of_point {
-            // Points before the first head continue the previous run (slot 0
+            // Each point's run is the count of heads up to it: 0 for the points
+            // before the first head, which continue the previous run (slot 0
             // is the scratch run of leading skipped points: index 0 then).
-            let mut from = 0;
-            let mut run_slot = self.prev_slot;
-            for (&at, &head_slot) in runs.at[..n].iter().zip(&runs.slot[..n]) {
-                let to = at as usize;
-                out[from..to].fill(run_slot.saturating_sub(1));
-                (from, run_slot) = (to, head_slot);
+            // One pass without a branch per run (runs are 1-7 points, and a
+            // fill per run mispredicted its end).
+            runs.slot_of_run[0] = self.prev_slot;
+            runs.slot_of_run[1..=n].copy_from_slice(&runs.slot[..n]);
+            let mut run = 0;
+            for (out, &head) in out[..len].iter_mut().zip(&self.lanes.head[..len]) {
+                run += head.widen() as usize;
+                *out = runs.slot_of_run[run % (CHUNK + 1)].saturating_sub(1);
             }
-            out[from..len].fill(run_slot.saturating_sub(1));
         }
         self.prev_slot = slot;
         self.next_slot = next;
