@@ -746,7 +746,7 @@ impl<K: Key> Voxels<K> {
             let mut run = 0;
             for (out, &head) in out[..len].iter_mut().zip(&self.lanes.head[..len]) {
                 run += head.widen() as usize;
-                *out = runs.slot_of_run[run % (CHUNK + 1)].saturating_sub(1);
+                *out = runs.slot_of_run[run.min(CHUNK)].saturating_sub(1);
             }
         }
         self.prev_slot = slot;
