@@ -213,6 +213,10 @@ struct InlierPass {
 /// order x, y, z, xx, xy, xz, yy, yz, zz.
 type MomentLanes = [[f64; 4]; 9];
 
+/// Slots past the inliers that the AVX2 kernel's 4-wide index stores may
+/// overhang.
+const INLIER_STORE_SPARE: usize = 4;
+
 /// Inliers of plane `(n, d)` and, unless `moments` is false (the last pass
 /// only needs the inliers), their moments about `shift`.
 ///
@@ -229,9 +233,9 @@ fn inlier_pass(
 ) -> InlierPass {
     let plane = PlaneF32::new(n, d, thr);
     let shift3 = [shift.x, shift.y, shift.z];
-    // 4 spare slots for the AVX2 kernel's last store (its `reserve` would
-    // otherwise reallocate, copying the whole empty capacity).
-    let mut inliers = Vec::with_capacity(points.len() + 4);
+    // With the AVX2 kernel's spare slots, so that its `reserve` does not
+    // reallocate (copying the whole empty capacity).
+    let mut inliers = Vec::with_capacity(points.len() + INLIER_STORE_SPARE);
     let mut lanes: MomentLanes = [[0.0; 4]; 9];
     let quads = &points[..points.len() / 4 * 4];
     if has_avx2() {
@@ -314,7 +318,7 @@ fn add_moments(lanes: &mut MomentLanes, k: usize, p: &Point3, shift: [f64; 3]) {
 /// same order as their scalar loops (no FMA), so the results are identical.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{MomentLanes, PlaneF32};
+    use super::{MomentLanes, PlaneF32, INLIER_STORE_SPARE};
     use crate::Point3;
     use std::arch::x86_64::*;
 
@@ -440,9 +444,9 @@ mod avx2 {
         // SAFETY (all loads and stores below): each lane array holds 4 f64.
         let mut acc: [__m256d; 9] = lanes.map(|l| unsafe { _mm256_loadu_pd(l.as_ptr()) });
         // Inlier indices are written four at a time, packed by a table and
-        // advanced by the hit count (no branch per inlier); 4 spare slots
-        // take the last store's overhang.
-        inliers.reserve(quads.len() + 4);
+        // advanced by the hit count (no branch per inlier); spare slots take
+        // the last store's overhang.
+        inliers.reserve(quads.len() + INLIER_STORE_SPARE);
         let out = inliers.spare_capacity_mut().as_mut_ptr().cast::<u32>();
         let mut written = 0usize;
         for (q, quad) in quads.chunks_exact(4).enumerate() {
@@ -474,7 +478,8 @@ mod avx2 {
                 // SAFETY: `mask` < 16 indexes the table; each row is 4 i32.
                 unsafe { _mm_loadu_si128(PACK[mask as usize].as_ptr().cast()) },
             );
-            // SAFETY: `written + 4 <= quads.len() + 4`, within the reserve.
+            // SAFETY: `written + 4 <= quads.len() + INLIER_STORE_SPARE`,
+            // within the reserve.
             unsafe { _mm_storeu_si128(out.add(written).cast(), packed) };
             written += mask.count_ones() as usize;
         }

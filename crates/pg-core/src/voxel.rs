@@ -310,7 +310,7 @@ impl Grid {
 /// (`u32`) or 2^60 (`u64`) and nothing is ever removed. Keys are stored plus
 /// one so that a zeroed (calloc) table is empty.
 struct BlockTable<K> {
-    /// (key + 1, block); key + 1 == 0 marks an empty entry.
+    /// ([`Key::tag`] of the key, block); 0 marks an empty entry.
     entries: Vec<(K, u32)>,
     mask: usize,
     len: usize,
@@ -346,7 +346,7 @@ impl<K: Key> BlockTable<K> {
 
     /// The block of `key`, inserting `next` (and returning it) if absent.
     fn get_or_insert(&mut self, key: u64, next: u32) -> u32 {
-        let tagged = K::narrow(key + 1);
+        let tagged = K::tag(key);
         let mut i = self.home(key);
         loop {
             let (k, block) = self.entries[i];
@@ -421,8 +421,7 @@ struct Voxels<K> {
     supers: BlockTable<K>,
     /// Per block, the slot of each of its 64 voxels (0: not seen yet).
     blocks: Vec<[u32; 64]>,
-    /// (super-cell key + 1, block); 0 is an empty entry. The tag is a `K`:
-    /// below 2^31 + 1 for `u32` keys.
+    /// ([`Key::tag`] of the super-cell, block); 0 is an empty entry.
     cache: Box<[(K, u32); SUPER_CACHE]>,
     /// Per slot: sum of x, y, z and the count, in f64 like Open3D. Before a
     /// chunk it is grown to hold a new voxel per point, so a new slot needs
@@ -454,8 +453,15 @@ trait Key: Copy + Eq + std::fmt::Debug {
     /// 1 or 0.
     fn of_flag(flag: bool) -> Self;
     fn widen(self) -> u64;
-    /// The low bits of `x` (a key, or a super-cell's key plus one).
+    /// The low bits of `x`.
     fn narrow(x: u64) -> Self;
+    /// How the super-cell cache and table store `super_key` (all but the
+    /// two low bits of each field): plus one, so that 0 is an empty entry;
+    /// below 2^31 + 1 for `u32` keys.
+    #[inline(always)]
+    fn tag(super_key: u64) -> Self {
+        Self::narrow(super_key + 1)
+    }
 }
 
 impl Key for u32 {
@@ -519,12 +525,11 @@ struct Runs {
     block: [u32; CHUNK],
     local: [u32; CHUNK],
     /// Its slot.
-    slot: [u32; CHUNK],
+    /// Its slot, at `slot[i + 1]`: `slot[0]` is the run open from the last
+    /// chunk, so a point's slot is `slot[heads up to it]`.
+    slot: [u32; CHUNK + 1],
     /// The runs whose super-cell missed the cache.
     misses: [u32; CHUNK],
-    /// With a slot per point wanted: the slot of the run open from the last
-    /// chunk, then each run's.
-    slot_of_run: [u32; CHUNK + 1],
 }
 
 impl<K: Key> Voxels<K> {
@@ -548,9 +553,8 @@ impl<K: Key> Voxels<K> {
                 prefix: [[0.0; 4]; CHUNK],
                 block: [0; CHUNK],
                 local: [0; CHUNK],
-                slot: [0; CHUNK],
+                slot: [0; CHUNK + 1],
                 misses: [0; CHUNK],
-                slot_of_run: [0; CHUNK + 1],
             }),
             lanes: KeyLanes::new(),
         }
@@ -571,7 +575,7 @@ impl<K: Key> Voxels<K> {
         if block == fresh {
             blocks.push([0; 64]);
         }
-        cache[line] = (K::narrow(super_key + 1), block);
+        cache[line] = (K::tag(super_key), block);
         block
     }
 
@@ -672,8 +676,7 @@ impl<K: Key> Voxels<K> {
         let outs = runs.block[..n].iter_mut().zip(&mut runs.local[..n]);
         for (i, (&at, (block, local))) in runs.at[..n].iter().zip(outs).enumerate() {
             let j = at as usize % CHUNK;
-            // The super-cell key plus one (0 marks an empty cache line).
-            let tagged = K::narrow((lanes.keys[j].widen() & super_mask) + 1);
+            let tagged = K::tag(lanes.keys[j].widen() & super_mask);
             let line_local = lanes.line_local[j];
             let cached;
             (cached, *block) = self.cache[line_local as usize % SUPER_CACHE];
@@ -689,7 +692,7 @@ impl<K: Key> Voxels<K> {
             let super_key = lanes.keys[j].widen() & super_mask;
             // An earlier miss of this chunk may have brought the super-cell in.
             let (cached, block) = self.cache[line];
-            runs.block[i] = if cached == K::narrow(super_key + 1) {
+            runs.block[i] = if cached == K::tag(super_key) {
                 block
             } else {
                 Self::block_miss(
@@ -719,7 +722,8 @@ impl<K: Key> Voxels<K> {
             *voxel = std::array::from_fn(|k| voxel[k] + run[k]);
         };
         let ins = (runs.block[..n].iter().zip(&runs.local[..n])).zip(&runs.prefix[..n]);
-        for (((&block, &local), &head_prefix), run_slot) in ins.zip(&mut runs.slot[..n]) {
+        runs.slot[0] = self.prev_slot;
+        for (((&block, &local), &head_prefix), run_slot) in ins.zip(&mut runs.slot[1..=n]) {
             let entry = &mut self.blocks[block as usize][local as usize % 64];
             let is_new = *entry == 0;
             let head_slot = if is_new { next } else { *entry };
@@ -741,12 +745,10 @@ impl<K: Key> Voxels<K> {
             // is the scratch run of leading skipped points: index 0 then).
             // One pass without a branch per run (runs are 1-7 points, and a
             // fill per run mispredicted its end).
-            runs.slot_of_run[0] = self.prev_slot;
-            runs.slot_of_run[1..=n].copy_from_slice(&runs.slot[..n]);
             let mut run = 0;
             for (out, &head) in out[..len].iter_mut().zip(&self.lanes.head[..len]) {
                 run += head.widen() as usize;
-                *out = runs.slot_of_run[run.min(CHUNK)].saturating_sub(1);
+                *out = runs.slot[run.min(CHUNK)].saturating_sub(1);
             }
         }
         self.prev_slot = slot;
