@@ -111,11 +111,15 @@ impl Columns<'_> {
     }
 }
 
-/// Unit directions at `TAU k / DIRECTIONS`, counter-clockwise from +u.
-fn directions() -> [[f64; 2]; DIRECTIONS] {
-    std::array::from_fn(|k| {
-        let (s, c) = (std::f64::consts::TAU * k as f64 / DIRECTIONS as f64).sin_cos();
-        [c, s]
+/// Unit directions at `TAU k / DIRECTIONS`, counter-clockwise from +u
+/// (computed once: each hull asked for 32 `sin_cos`).
+fn directions() -> &'static [[f64; 2]; DIRECTIONS] {
+    static DIRS: std::sync::OnceLock<[[f64; 2]; DIRECTIONS]> = std::sync::OnceLock::new();
+    DIRS.get_or_init(|| {
+        std::array::from_fn(|k| {
+            let (s, c) = (std::f64::consts::TAU * k as f64 / DIRECTIONS as f64).sin_cos();
+            [c, s]
+        })
     })
 }
 
@@ -292,11 +296,16 @@ fn akl_toussaint(pts: Columns<'_>, banded: bool) -> Vec<usize> {
     let tol = 1e-9 * (1.0 + scale);
     let dirs = directions();
     let sampled = |n: usize, step: usize| if n >= 4096 { step } else { 1 };
+    // Every `step`-th point of `of` as columns, borrowed for a step of 1.
+    let every = |of: Columns<'_>, step: usize| -> Option<(Vec<f64>, Vec<f64>)> {
+        (step > 1).then(|| gather(of, (0..of.u.len()).step_by(step)))
+    };
     let coarse = if banded {
         (0..n).collect()
     } else {
-        let (su, sv) = gather(pts, (0..n).step_by(sampled(n, 8)));
-        match compass_octagon(Columns { u: &su, v: &sv }) {
+        let owned = every(pts, sampled(n, 8));
+        let sample = owned.as_ref().map_or(pts, |(u, v)| Columns { u, v });
+        match compass_octagon(sample) {
             Some(octagon) => not_inside_all(pts, &inward_lines(&octagon), tol),
             None => (0..n).collect(),
         }
@@ -304,11 +313,12 @@ fn akl_toussaint(pts: Columns<'_>, banded: bool) -> Vec<usize> {
     if coarse.len() < FILTER_MIN_POINTS {
         return coarse;
     }
-    let (bu, bv) = gather(pts, coarse.iter().copied());
-    let band = Columns { u: &bu, v: &bv };
-    let (eu, ev) = gather(band, (0..coarse.len()).step_by(sampled(coarse.len(), 4)));
-    let extreme = Columns { u: &eu, v: &ev };
-    match extreme_polygon(extreme, extremes(extreme, &dirs).into_iter()) {
+    // `coarse` is ascending, so it is every point exactly when it is as long.
+    let owned = (coarse.len() < n).then(|| gather(pts, coarse.iter().copied()));
+    let band = owned.as_ref().map_or(pts, |(u, v)| Columns { u, v });
+    let owned = every(band, sampled(coarse.len(), 4));
+    let extreme = owned.as_ref().map_or(band, |(u, v)| Columns { u, v });
+    match extreme_polygon(extreme, extremes(extreme, dirs).into_iter()) {
         Some(polygon) => not_inside_all(band, &inward_lines(&polygon), tol)
             .into_iter()
             .map(|k| coarse[k])
@@ -330,6 +340,12 @@ pub fn convex_hull_2d(pts: &[[f64; 2]]) -> Result<Vec<usize>> {
     let u: Vec<f64> = pts.iter().map(|p| p[0]).collect();
     let v: Vec<f64> = pts.iter().map(|p| p[1]).collect();
     hull_of_columns(Columns { u: &u, v: &v }, false)
+}
+
+/// [`convex_hull_2d`] of finite points given as columns `u`, `v` (of equal
+/// length): no copy into columns.
+pub(crate) fn convex_hull_columns(u: &[f64], v: &[f64]) -> Result<Vec<usize>> {
+    hull_of_columns(Columns { u, v }, false)
 }
 
 /// [`convex_hull_2d`] of finite points given as columns; `banded` as in

@@ -7,29 +7,103 @@
 use crate::{PgError, Point3, Result};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
-/// Centroid and covariance (normalised by N, as Open3D) accumulated in f64.
-pub(crate) fn mean_and_covariance<I>(points: I) -> Option<(Vector3<f64>, Matrix3<f64>, usize)>
-where
-    I: Iterator<Item = Point3> + Clone,
-{
-    // Two passes (mean, then centred moments) keep the covariance accurate
-    // for clouds far from the origin, where the one-pass formula cancels.
-    let mut sum = Vector3::zeros();
-    let mut n = 0usize;
-    for p in points.clone() {
-        sum += to_f64(&p);
-        n += 1;
+/// Points per [`ColumnBlock`].
+pub(crate) const COLUMN_BLOCK: usize = 64;
+
+/// The coordinate columns of a block of up to [`COLUMN_BLOCK`] consecutive
+/// points, on the stack (in L1): a transpose, so that a loop over the block
+/// is a plain loop over columns with a fixed trip count, which vectorises.
+/// (A closure per block was not inlined into the SIMD builds.)
+pub(crate) struct ColumnBlock {
+    pub xs: [f32; COLUMN_BLOCK],
+    pub ys: [f32; COLUMN_BLOCK],
+    pub zs: [f32; COLUMN_BLOCK],
+}
+
+impl ColumnBlock {
+    pub(crate) fn new() -> Self {
+        Self {
+            xs: [0.0; COLUMN_BLOCK],
+            ys: [0.0; COLUMN_BLOCK],
+            zs: [0.0; COLUMN_BLOCK],
+        }
     }
-    if n == 0 {
-        return None;
+
+    /// Load `block` (at most [`COLUMN_BLOCK`] points), padding a short one
+    /// with copies of `pad`.
+    #[inline(always)]
+    pub(crate) fn load(&mut self, block: &[Point3], pad: Point3) {
+        let cols = self.xs.iter_mut().zip(&mut self.ys).zip(&mut self.zs);
+        for (((x, y), z), p) in cols.zip(block) {
+            [*x, *y, *z] = *p;
+        }
+        if block.len() < COLUMN_BLOCK {
+            let len = block.len().min(COLUMN_BLOCK);
+            self.xs[len..].fill(pad[0]);
+            self.ys[len..].fill(pad[1]);
+            self.zs[len..].fill(pad[2]);
+        }
     }
-    let mean = sum / n as f64;
-    let mut cov = Matrix3::zeros();
-    for p in points {
-        let d = to_f64(&p) - mean;
-        cov += d * d.transpose();
+}
+
+simd_dispatch! {
+    /// Centroid and covariance (normalised by N, as Open3D) of a cloud,
+    /// accumulated in f64 in one pass: the moments about the first point,
+    /// four points to a lane of each sum, in a fixed order (the same bits on
+    /// any build). About a point of the cloud, the moments are of the
+    /// cloud's own extent, so a cloud far from the origin does not cancel.
+    /// `None` for an empty cloud or a non-finite coordinate: it makes a sum
+    /// non-finite, while finite f32 coordinates cannot overflow f64 squares.
+    fn moments_about_first(points: &[Point3]) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+        let first = *points.first()?;
+        let s = first.map(f64::from);
+        // Moments x, y, z, xx, xy, xz, yy, yz, zz, each in four lanes.
+        let mut m = [[0f64; 4]; 9];
+        let mut cols = ColumnBlock::new();
+        for block in points.chunks(COLUMN_BLOCK) {
+            // Padding is the first point: 0 about it, adding nothing.
+            cols.load(block, first);
+            let ColumnBlock { xs, ys, zs } = &cols;
+            for j in (0..COLUMN_BLOCK).step_by(4) {
+                for k in 0..4 {
+                    let x = f64::from(xs[j + k]) - s[0];
+                    let y = f64::from(ys[j + k]) - s[1];
+                    let z = f64::from(zs[j + k]) - s[2];
+                    m[0][k] += x;
+                    m[1][k] += y;
+                    m[2][k] += z;
+                    m[3][k] += x * x;
+                    m[4][k] += x * y;
+                    m[5][k] += x * z;
+                    m[6][k] += y * y;
+                    m[7][k] += y * z;
+                    m[8][k] += z * z;
+                }
+            }
+        }
+        let n = points.len() as f64;
+        let t: [f64; 9] = std::array::from_fn(|i| (m[i][0] + m[i][1]) + (m[i][2] + m[i][3]));
+        if !t.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let mean = Vector3::new(t[0] / n, t[1] / n, t[2] / n);
+        let c = |i: usize, a: usize, b: usize| t[i] / n - mean[a] * mean[b];
+        let (xy, xz, yz) = (c(4, 0, 1), c(5, 0, 2), c(7, 1, 2));
+        #[rustfmt::skip]
+        let cov = Matrix3::new(
+            c(3, 0, 0), xy, xz,
+            xy, c(6, 1, 1), yz,
+            xz, yz, c(8, 2, 2),
+        );
+        Some((Vector3::new(s[0], s[1], s[2]) + mean, cov))
     }
-    Some((mean, cov / n as f64, n))
+}
+
+/// Centroid and covariance (normalised by N, as Open3D) of `points`, in
+/// f64; `None` when it is empty or has a non-finite coordinate (see
+/// `moments_about_first`).
+pub(crate) fn mean_and_covariance(points: &[Point3]) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    moments_about_first(points)
 }
 
 /// Axis-aligned bounds `(min, max)` of a cloud, or `None` when it is empty or

@@ -24,8 +24,10 @@
 //! plane-aligned box (hull), plus O(H) calipers; O(N) more for the trim
 //! (quickselect).
 
-use crate::hull::{convex_hull_2d, plane_frame};
-use crate::linalg::{canonical_sign, mean_and_covariance, sorted_eigen, to_f64};
+use crate::hull::{convex_hull_columns, plane_frame, PlaneFrame};
+use crate::linalg::{
+    canonical_sign, mean_and_covariance, sorted_eigen, to_f64, ColumnBlock, COLUMN_BLOCK,
+};
 use crate::{PgError, Point3, Result};
 use nalgebra::{Matrix3, Vector3};
 
@@ -78,9 +80,14 @@ fn rows_from_columns(c: [Vector3<f64>; 3]) -> [[f64; 3]; 3] {
 /// [`PgError::TooFewPoints`] for an empty cloud, [`PgError::Degenerate`] when
 /// all points coincide (no axis is defined), non-finite points.
 pub fn pca(points: &[Point3]) -> Result<Pca> {
-    crate::check_finite(points, "points")?;
-    let (mean, cov, _) =
-        mean_and_covariance(points.iter().copied()).ok_or_else(|| PgError::too_few("pca", 0, 1))?;
+    if points.is_empty() {
+        return Err(PgError::too_few("pca", 0, 1));
+    }
+    let Some((mean, cov)) = mean_and_covariance(points) else {
+        // A non-finite coordinate: the check names it.
+        crate::check_finite(points, "points")?;
+        return Err(PgError::invalid("points", "non-finite moments"));
+    };
     if cov.trace() <= 0.0 {
         return Err(PgError::degenerate("pca", "all points are identical"));
     }
@@ -105,16 +112,7 @@ pub fn pca_box(points: &[Point3]) -> Result<OrientedBox> {
     let p = pca(points)?;
     let axes = p.axes.map(|a| Vector3::new(a[0], a[1], a[2]));
     let c = Vector3::new(p.centroid[0], p.centroid[1], p.centroid[2]);
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for q in points {
-        let d = to_f64(q) - c;
-        for k in 0..3 {
-            let t = d.dot(&axes[k]);
-            lo[k] = lo[k].min(t);
-            hi[k] = hi[k].max(t);
-        }
-    }
+    let (lo, hi) = extents_along(points, p.centroid, p.axes);
     let mid = c
         + (0..3)
             .map(|k| axes[k] * (lo[k] + hi[k]) * 0.5)
@@ -124,6 +122,80 @@ pub fn pca_box(points: &[Point3]) -> Result<OrientedBox> {
         extent: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
         rotation: rows_from_columns(axes),
     })
+}
+
+simd_dispatch! {
+    /// The smallest and largest coordinate of `points` (non-empty) along
+    /// each of `axes` (unit), about `centre`: four points to a lane of each
+    /// bound, on coordinate columns, so the loop vectorises.
+    fn extents_along(points: &[Point3], centre: [f64; 3], axes: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
+        let mut lo = [[f64::INFINITY; 4]; 3];
+        let mut hi = [[f64::NEG_INFINITY; 4]; 3];
+        // Padding repeats a point of the cloud: no bound moves.
+        let pad = points.first().copied().unwrap_or_default();
+        let mut cols = ColumnBlock::new();
+        for block in points.chunks(COLUMN_BLOCK) {
+            cols.load(block, pad);
+            let ColumnBlock { xs, ys, zs } = &cols;
+            for j in (0..COLUMN_BLOCK).step_by(4) {
+                for l in 0..4 {
+                    let d = [
+                        f64::from(xs[j + l]) - centre[0],
+                        f64::from(ys[j + l]) - centre[1],
+                        f64::from(zs[j + l]) - centre[2],
+                    ];
+                    for k in 0..3 {
+                        let t = d[0] * axes[k][0] + d[1] * axes[k][1] + d[2] * axes[k][2];
+                        lo[k][l] = if t < lo[k][l] { t } else { lo[k][l] };
+                        hi[k][l] = if t > hi[k][l] { t } else { hi[k][l] };
+                    }
+                }
+            }
+        }
+        (
+            lo.map(|l| l.iter().copied().fold(f64::INFINITY, f64::min)),
+            hi.map(|h| h.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+        )
+    }
+}
+
+simd_dispatch! {
+    /// The footprint of `points` on `frame`'s plane as two columns (the
+    /// coordinates of [`PlaneFrame::to_2d`], bit for bit), the largest height
+    /// above the plane (at least 0), and whether every value was finite (a
+    /// non-finite coordinate makes one of them non-finite; `x * 0` is then
+    /// NaN, not 0). On coordinate columns, so the loop vectorises.
+    fn project_footprint(points: &[Point3], frame: &PlaneFrame) -> (Vec<f64>, Vec<f64>, f64, bool) {
+        let padded = points.len().next_multiple_of(COLUMN_BLOCK);
+        let (mut u, mut v) = (vec![0f64; padded], vec![0f64; padded]);
+        let (o, fu, fv, n, d) = (frame.origin, frame.u, frame.v, frame.n, frame.d);
+        let mut top = [0f64; 4];
+        let mut zero = [0f64; 4];
+        let pad = points.first().copied().unwrap_or_default();
+        let mut cols = ColumnBlock::new();
+        for (block_no, block) in points.chunks(COLUMN_BLOCK).enumerate() {
+            cols.load(block, pad);
+            let ColumnBlock { xs, ys, zs } = &cols;
+            let at = block_no * COLUMN_BLOCK;
+            let (us, vs) = (&mut u[at..at + COLUMN_BLOCK], &mut v[at..at + COLUMN_BLOCK]);
+            for j in (0..COLUMN_BLOCK).step_by(4) {
+                for l in 0..4 {
+                    let p = [f64::from(xs[j + l]), f64::from(ys[j + l]), f64::from(zs[j + l])];
+                    let q = [p[0] - o.x, p[1] - o.y, p[2] - o.z];
+                    let a = q[0] * fu.x + q[1] * fu.y + q[2] * fu.z;
+                    let b = q[0] * fv.x + q[1] * fv.y + q[2] * fv.z;
+                    let h = n.x * p[0] + n.y * p[1] + n.z * p[2] + d;
+                    (us[j + l], vs[j + l]) = (a, b);
+                    top[l] = if h > top[l] { h } else { top[l] };
+                    zero[l] += a * 0.0 + b * 0.0 + h * 0.0;
+                }
+            }
+        }
+        u.truncate(points.len());
+        v.truncate(points.len());
+        let top = top.iter().copied().fold(0.0, f64::max);
+        (u, v, top, zero.iter().all(|&z| z == 0.0))
+    }
 }
 
 /// Minimum-area enclosing rectangle of a convex CCW polygon: (angle of the
@@ -189,20 +261,20 @@ pub fn min_area_rectangle(hull: &[[f64; 2]]) -> ([f64; 2], f64, f64, [f64; 2]) {
 /// has fewer than three non-collinear projected points; bad plane.
 pub fn plane_aligned_box(points: &[Point3], plane: &[f64; 4]) -> Result<OrientedBox> {
     let frame = plane_frame(plane)?;
-    crate::check_finite(points, "points")?;
-    let pts2: Vec<[f64; 2]> = points.iter().map(|p| frame.to_2d(p)).collect();
-    let hull_idx = convex_hull_2d(&pts2)?;
-    let hull: Vec<[f64; 2]> = hull_idx.iter().map(|&i| pts2[i]).collect();
+    let (u, v, top, finite) = project_footprint(points, &frame);
+    if !finite {
+        // A non-finite coordinate: the check names it.
+        crate::check_finite(points, "points")?;
+        return Err(PgError::invalid("points", "non-finite projection"));
+    }
+    let hull_idx = convex_hull_columns(&u, &v)?;
+    let hull: Vec<[f64; 2]> = hull_idx.iter().map(|&i| [u[i], v[i]]).collect();
     let (u, mut len_u, mut len_v, centre) = min_area_rectangle(&hull);
     let mut dir_u = [u[0], u[1]];
     if len_v > len_u {
         std::mem::swap(&mut len_u, &mut len_v);
         dir_u = [-u[1], u[0]];
     }
-    let top = points
-        .iter()
-        .map(|p| frame.height(p))
-        .fold(0.0f64, f64::max);
     let ax0 = canonical_sign(frame.u * dir_u[0] + frame.v * dir_u[1]);
     let ax2 = frame.n;
     let ax1 = ax2.cross(&ax0);

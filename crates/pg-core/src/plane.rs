@@ -19,10 +19,13 @@
 //! sizes the early stop as well as every point would, at a fraction of the
 //! cost (a scored hypothesis is O(1) in N).
 //!
-//! The winner is refined: least-squares plane (smallest PCA axis) of its
-//! inliers (in the subsample, when scored on one), inliers recomputed on
-//! every point with the refined plane, twice; each pass collects the inliers
-//! and their moments (f64) at once. The refit is kept
+//! The winner is refined twice: the least-squares plane (smallest PCA axis)
+//! of its inliers, then of the refined plane's inliers, both counted in the
+//! subsample when scored on one (thousands of inliers fix the plane as well
+//! as all of them would, and a full pass with moments cost as much as the
+//! whole search); then the inliers of the final plane are counted on every
+//! point. Each pass collects the inliers and their moments (f64) at once.
+//! The refit is kept
 //! even if it has fewer inliers than the hypothesis, as in Open3D: a
 //! hypothesis tilted by a few tenths of a degree can catch a few more noisy
 //! far-range points than the better least-squares plane. With a prior
@@ -38,7 +41,7 @@
 //!
 //! Complexity: O(I min(N, 16383)) for I hypotheses scored (a handful with
 //! early stop on a table-dominated frame; bad ones stop after a fraction),
-//! O(N) per refit.
+//! O(min(N, 16383)) per refit, O(N) for the final inliers.
 
 use crate::linalg::{sorted_eigen, to_f64};
 use crate::{PgError, Point3, Result};
@@ -701,11 +704,20 @@ fn segment_plane_sampled(
         if !within_prior(&rn, &prior, cos_max) {
             break;
         }
-        let refit = inlier_pass(points, &rn, rd, thr, centroid, refit_no + 1 < REFITS);
+        // Refits but the last take their inliers from the sample (when
+        // scored on one): its thousands of inliers fix the least-squares
+        // plane as well as every point's would, for a seventh of a pass over
+        // the cloud. The last refit's inliers are counted on every point.
+        let last = refit_no + 1 == REFITS;
+        let refit = if on_sample && !last {
+            inlier_pass(&sample, &rn, rd, thr, centroid, true)
+        } else {
+            inlier_pass(points, &rn, rd, thr, centroid, !last)
+        };
         if refit.inliers.len() < 3 {
             break; // numerically broken refit (overflow); keep what we had
         }
-        (n, d, pass, on_sample) = (rn, rd, refit, false);
+        (n, d, pass, on_sample) = (rn, rd, refit, on_sample && !last);
     }
     if on_sample {
         // No refit was taken: the hypothesis's own inliers, on every point.
