@@ -97,9 +97,12 @@ def pointgrasp_chain(frame: sf.Frame, seed: int) -> tuple[Timings, int]:
     clock.lap("plane")
     polygon, _, _ = g.plane_hull(down, plane, inliers)
     clock.lap("hull")
-    objects = down[
-        g.prism_crop(down, plane, polygon, min_height=MIN_HEIGHT_M, max_height=MAX_HEIGHT_M)
-    ]
+    # np.take: a third of the time of fancy indexing on (N, 3) rows.
+    objects = np.take(
+        down,
+        g.prism_crop(down, plane, polygon, min_height=MIN_HEIGHT_M, max_height=MAX_HEIGHT_M),
+        axis=0,
+    )
     clock.lap("crop")
     labels = g.dbscan(objects, EPS_M, MIN_POINTS)
     clock.lap("dbscan")

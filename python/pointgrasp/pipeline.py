@@ -247,11 +247,12 @@ class Pipeline:
         t = lap("crop", t)
         objects: list[ObjectResult] = []
         if len(above) >= cfg.cluster.min_points:
-            above_pts = np.ascontiguousarray(pts[above])
+            # np.take: a third of the time of fancy indexing on (N, 3) rows.
+            above_pts = np.take(pts, above, axis=0)
             labels = g.dbscan(above_pts, cfg.cluster.eps_m, cfg.cluster.min_points)
             t = lap("cluster", t)
             clouds = self._recover(
-                depth, depth_scale, intrinsics, above_pts, pix[above], labels, plane
+                depth, depth_scale, intrinsics, above_pts, np.take(pix, above), labels, plane
             )
             t = lap("recover", t)
             objects = self._objects(clouds, plane, depth.shape)

@@ -519,6 +519,27 @@ impl InlierPass {
     }
 }
 
+/// Every `stride`-th point of a finite cloud, or the error of
+/// [`crate::check_finite`]. The check and the picking go a block at a time,
+/// so the cloud (larger than L2 on a depth frame) is read from memory once,
+/// not once for each.
+fn checked_sample(points: &[Point3], stride: usize) -> Result<Vec<Point3>> {
+    // A multiple of the stride, so each block's picks start at its first
+    // point; about 24 KB, so the block is still in L1 when it is picked.
+    let block = stride * (2048 / stride).max(1);
+    let mut sample = Vec::with_capacity(points.len() / stride + 1);
+    for chunk in points.chunks(block) {
+        crate::check_finite(chunk, "points").map_err(|_| {
+            // Again on the whole cloud, for the index of the bad point.
+            crate::check_finite(points, "points")
+                .err()
+                .unwrap_or_else(|| PgError::invalid("points", "non-finite coordinate"))
+        })?;
+        sample.extend(chunk.iter().step_by(stride));
+    }
+    Ok(sample)
+}
+
 fn within_prior(n: &Vector3<f64>, prior: &Option<Vector3<f64>>, cos_max: f64) -> bool {
     prior.as_ref().is_none_or(|g| n.dot(g).abs() >= cos_max)
 }
@@ -581,14 +602,13 @@ fn segment_plane_sampled(
     if points.len() < 3 {
         return Err(PgError::too_few("segment_plane", points.len(), 3));
     }
-    crate::check_finite(points, "points")?;
-
     let n_pts = points.len();
     let stride = (n_pts / score_sample).max(1);
     let sampled = stride > 1;
     let sample: std::borrow::Cow<'_, [Point3]> = if sampled {
-        points.iter().step_by(stride).copied().collect()
+        checked_sample(points, stride)?.into()
     } else {
+        crate::check_finite(points, "points")?;
         points.into()
     };
     let mut rng = Pcg64::seed_from_u64(opts.seed);
@@ -917,6 +937,28 @@ mod tests {
                 .inliers
                 .iter()
                 .all(|&i| plane.residual(&pts[i as usize]).abs() < plane.thr));
+        }
+    }
+
+    /// On a cloud large enough to be sampled, the block-wise check still
+    /// finds a bad coordinate anywhere, and names its point.
+    #[test]
+    fn non_finite_points_are_errors_on_a_sampled_cloud() {
+        let pts: Vec<Point3> = (0..5 * SCORE_SAMPLE)
+            .map(|i| [(i % 200) as f32 * 0.01, (i / 200) as f32 * 0.01, 1.0])
+            .collect();
+        assert!(segment_plane(&pts, &PlaneOptions::default()).is_ok());
+        for at in [0, 1, 2047, 2048, 3 * SCORE_SAMPLE + 1, pts.len() - 1] {
+            for bad in [f32::NAN, f32::INFINITY] {
+                let mut p = pts.clone();
+                p[at][2] = bad;
+                match segment_plane(&p, &PlaneOptions::default()) {
+                    Err(PgError::InvalidArgument { arg: "points", msg }) => {
+                        assert!(msg.contains(&format!("point {at} ")), "{msg}")
+                    }
+                    other => panic!("{bad} at {at}: {other:?}"),
+                }
+            }
         }
     }
 

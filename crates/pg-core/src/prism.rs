@@ -62,8 +62,12 @@ pub fn prism_crop(
     let frame = plane_frame(plane)?;
     check_options(opts)?;
     let edges = edge_lines(polygon, opts.margin)?;
-    crate::check_finite(points, "points")?;
-    let candidates = height_band_candidates(points, &frame, opts);
+    let (candidates, finite) = height_band_candidates(points, &frame, opts);
+    if !finite {
+        // The check names the bad coordinate.
+        crate::check_finite(points, "points")?;
+        return Err(PgError::invalid("points", "non-finite coordinate"));
+    }
     Ok(inside_prism(points, &candidates, &frame, &edges, opts))
 }
 
@@ -109,8 +113,14 @@ simd_dispatch! {
 simd_dispatch! {
     /// Indices (ascending) of the points whose f32 height is in the band
     /// widened by a bound on its f32 error: a superset of the f64 answer.
-    /// Branch-free but for a block with a hit.
-    fn height_band_candidates(points: &[Point3], frame: &PlaneFrame, opts: &PrismOptions) -> Vec<u32> {
+    /// Branch-free but for a block with a hit. Also whether every coordinate
+    /// is finite, found in the same pass (instead of a pass of its own over
+    /// a cloud larger than L2): `c * 0` is 0 for a finite `c`, NaN otherwise.
+    fn height_band_candidates(
+        points: &[Point3],
+        frame: &PlaneFrame,
+        opts: &PrismOptions,
+    ) -> (Vec<u32>, bool) {
         let [nx, ny, nz] = [frame.n.x as f32, frame.n.y as f32, frame.n.z as f32];
         let d = frame.d as f32;
         let (lo_h, hi_h) = (opts.min_height as f32, opts.max_height as f32);
@@ -131,18 +141,23 @@ simd_dispatch! {
         let blocks = points.chunks_exact(BLOCK);
         let tail = blocks.len() * BLOCK;
         let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
+        let mut zeros = [0f32; BLOCK];
         for (b, block) in blocks.enumerate() {
             for (((x, y), z), p) in xs.iter_mut().zip(&mut ys).zip(&mut zs).zip(block) {
                 [*x, *y, *z] = *p;
             }
             let mut flags = [false; BLOCK];
-            for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
+            let cols = xs.iter().zip(&ys).zip(&zs);
+            for ((f, zero), ((&x, &y), &z)) in flags.iter_mut().zip(&mut zeros).zip(cols) {
                 *f = maybe(&[x, y, z]);
+                *zero += x * 0.0 + y * 0.0 + z * 0.0;
             }
             crate::simd::push_flagged(&mut out, (b * BLOCK) as u32, &flags);
         }
         out.extend((tail..points.len()).filter(|&i| maybe(&points[i])).map(|i| i as u32));
-        out
+        let finite = zeros.iter().all(|&z| z == 0.0)
+            && points[tail..].iter().flatten().all(|c| c.is_finite());
+        (out, finite)
     }
 }
 
@@ -262,6 +277,35 @@ mod tests {
                 "{opts:?}"
             );
         }
+    }
+
+    /// The finiteness test rides on the height pass: a NaN or an infinity
+    /// anywhere (in a block or in the tail) is an error naming `points`;
+    /// huge finite coordinates are not.
+    #[test]
+    fn non_finite_points_are_errors_wherever_they_are() {
+        let plane = [0.0, 0.0, -1.0, 1.0];
+        let poly = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]];
+        let opts = PrismOptions::band(0.01, 0.5);
+        let pts: Vec<Point3> = (0..200).map(|i| [0.001 * i as f32, 0.0, 0.9]).collect();
+        for at in [0, 63, 64, 150, 199] {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for axis in 0..3 {
+                    let mut p = pts.clone();
+                    p[at][axis] = bad;
+                    assert!(
+                        matches!(
+                            prism_crop(&p, &plane, &poly, &opts),
+                            Err(PgError::InvalidArgument { arg: "points", .. })
+                        ),
+                        "{bad} at {at}.{axis}"
+                    );
+                }
+            }
+        }
+        let mut p = pts.clone();
+        p[5] = [3e38, -3e38, 3e38];
+        assert!(prism_crop(&p, &plane, &poly, &opts).is_ok());
     }
 
     #[test]
