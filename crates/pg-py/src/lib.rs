@@ -439,7 +439,8 @@ fn voxel_down_sample<'py>(
 /// with a unit normal facing the viewpoint, inliers (K,) uint32, iterations)`.
 /// `max_iterations` is at most 1,000,000. On clouds of 16384 points or more,
 /// hypotheses are scored on a fixed subsample (every k-th point, 8192 to
-/// 16383 of them); the least-squares refits and the inliers use every point.
+/// 16383 of them), and so are the two least-squares refits; the returned
+/// inliers are those of the final plane among every point.
 #[pyfunction]
 #[pyo3(signature = (points, *, distance_threshold=0.01, max_iterations=1000, confidence=0.999, seed=0, prior_normal=None, max_angle_deg=20.0, viewpoint=None))]
 #[allow(clippy::too_many_arguments)]
