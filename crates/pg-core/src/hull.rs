@@ -17,10 +17,12 @@
 //! loops that vectorise (AVX-512 or AVX2, chosen at run time).
 //!
 //! [`plane_hull`] on a large cloud first tests every point against the
-//! octagon of a subsample in f32, straight from its camera-frame
-//! coordinates, with a tolerance above the f32 rounding (so no possible
-//! vertex is dropped); only the band left along the boundary (about a tenth
-//! of a table) is projected in f64 for the steps above.
+//! 16-gon of the extremes of a subsample, in f32 (fused multiply-adds),
+//! straight from its camera-frame coordinates, with a tolerance above the
+//! f32 rounding (so no possible vertex is dropped); only the band left
+//! along the boundary (about 1 % of a table seen by a depth camera, whose
+//! range cut is an arc: an octagon left a tenth) is projected in f64 for
+//! the steps above.
 //!
 //! Complexity: O(N) for the filters, O(M log M) for the sort of the M
 //! survivors (M = N in the worst case, a cloud on a circle), O(M) chain.
@@ -146,6 +148,17 @@ fn extremes_in<const D: usize>(pts: Columns<'_>, dirs: &[[f64; 2]; D]) -> [usize
 simd_dispatch! {
     /// [`extremes_in`] in the filter polygon's [`DIRECTIONS`].
     fn extremes(pts: Columns<'_>, dirs: &[[f64; 2]; DIRECTIONS]) -> [usize; DIRECTIONS] {
+        extremes_in(pts, dirs)
+    }
+}
+
+/// Edges of the polygon [`prefilter`] tests every point against: 16 leave
+/// an eighth of the octagon's band for a tenth more work in the test.
+const BAND_EDGES: usize = 16;
+
+simd_dispatch! {
+    /// [`extremes_in`] in the [`BAND_EDGES`] directions of [`prefilter`]'s polygon.
+    fn band_extremes(pts: Columns<'_>, dirs: &[[f64; 2]; BAND_EDGES]) -> [usize; BAND_EDGES] {
         extremes_in(pts, dirs)
     }
 }
@@ -446,10 +459,11 @@ pub struct PlaneHull {
 /// Below this many points [`plane_hull`] goes straight to the f64 filters.
 const PREFILTER_MIN_POINTS: usize = 4096;
 
-/// The octagon's edges as planes in the camera frame, `[ax, ay, az, b]` with
+/// The first `N` edges of a convex polygon (repeated cyclically when it
+/// has fewer) as planes in the camera frame, `[ax, ay, az, b]` with
 /// `a . p + b` the (f64) depth of `p`'s projection inside the edge, rounded
 /// to f32; and the largest `|b|`.
-fn octagon_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; 8], f64) {
+fn edge_planes<const N: usize>(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; N], f64) {
     let mut largest = 0f64;
     let planes = std::array::from_fn(|i| {
         let [a, b, c] = lines[i % lines.len()];
@@ -468,31 +482,39 @@ fn octagon_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; 8], f64
 
 simd_dispatch! {
     /// Positions (ascending, into `ix`, or into `points` for `None`; indices
-    /// already checked) of the points whose f32 depth inside the octagon
-    /// `planes` is at most `slope * |p|_1 + floor`: every point that is not
-    /// more than that inside all eight edges. A block of 64 points at a time
-    /// is gathered (through `ix`) into coordinate columns on the stack, then
-    /// tested with the 8 planes unrolled, so the test vectorises; the columns
-    /// stay in L1 and no cloud-sized buffer is allocated and zeroed.
-    fn octagon_band(
+    /// already checked) of the points whose f32 depth inside the polygon of
+    /// edge `planes` is at most `slope * |p|_1 + floor`: every point that is
+    /// not more than that inside all its edges. A block of 64 points at a
+    /// time is gathered (through `ix`) into coordinate columns on the stack,
+    /// then tested with the planes unrolled, so the test vectorises; the
+    /// columns stay in L1 and no cloud-sized buffer is allocated and zeroed.
+    fn polygon_band(
         points: &[Point3],
         ix: Option<&[u32]>,
-        planes: &[[f32; 4]; 8],
+        planes: &[[f32; 4]; BAND_EDGES],
         slope: f32,
         floor: f32,
     ) -> Vec<u32> {
         const BLOCK: usize = 64;
         let n = ix.map_or(points.len(), <[u32]>::len);
-        let coef = |k: usize| -> [f32; 8] { std::array::from_fn(|i| planes[i][k]) };
+        let coef = |k: usize| -> [f32; BAND_EDGES] { std::array::from_fn(|i| planes[i][k]) };
         let (ax, ay, az, b) = (coef(0), coef(1), coef(2), coef(3));
-        let outside = |x: f32, y: f32, z: f32| {
+        // A function, not a closure: at 16 edges LLVM stopped inlining the
+        // closure into the SIMD build, and the test ran scalar.
+        #[inline(always)]
+        fn outside(p: [f32; 3], e: &[[f32; BAND_EDGES]; 4], slope: f32, floor: f32) -> bool {
+            let [x, y, z] = p;
             let mut depth = f32::INFINITY;
-            for i in 0..8 {
-                let e = ax[i] * x + ay[i] * y + az[i] * z + b[i];
-                depth = if e < depth { e } else { depth };
+            let [ax, ay, az, b] = e;
+            for (((&ax, &ay), &az), &b) in ax.iter().zip(ay).zip(az).zip(b) {
+                // Fused: three FMAs an edge in the SIMD builds (exact
+                // products, so the error bound below only loosens).
+                let d = ax.mul_add(x, ay.mul_add(y, az.mul_add(z, b)));
+                depth = if d < depth { d } else { depth };
             }
             depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
-        };
+        }
+        let edges = [ax, ay, az, b];
         let mut keep = Vec::with_capacity(n / 8 + 8);
         let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
         for start in (0..n).step_by(BLOCK) {
@@ -517,7 +539,7 @@ simd_dispatch! {
             // their flags are cleared.
             let mut flags = [false; BLOCK];
             for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
-                *f = outside(x, y, z);
+                *f = outside([x, y, z], &edges, slope, floor);
             }
             flags[len..].fill(false);
             crate::simd::push_flagged(&mut keep, start as u32, &flags);
@@ -527,13 +549,14 @@ simd_dispatch! {
 }
 
 /// The points of `points[idx]` (input indices) that may be vertices of its
-/// hull in `frame`, for a large cloud: the octagon of the extremes of every
-/// 8th point (projected in f64), then every point tested against it in f32
-/// straight from its camera-frame coordinates (no projected columns), with
-/// a tolerance above the f32 rounding. A point dropped is inside the octagon
-/// in f64 by a positive margin, so strictly inside the hull: the hull of
-/// the survivors is the hull of the cloud, vertex for vertex. `None` when the
-/// octagon is degenerate or the coordinates too large for f32 to be worth it.
+/// hull in `frame`, for a large cloud: the polygon of the extremes of every
+/// 8th point in [`BAND_EDGES`] directions (projected in f64), then every
+/// point tested against it in f32 straight from its camera-frame
+/// coordinates (no projected columns), with a tolerance above the f32
+/// rounding. A point dropped is inside the polygon in f64 by a positive
+/// margin, so strictly inside the hull: the hull of the survivors is the
+/// hull of the cloud, vertex for vertex. `None` when the polygon is
+/// degenerate or the coordinates too large for f32 to be worth it.
 fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Option<Vec<u32>> {
     let n = idx.map_or(points.len(), <[u32]>::len);
     let index_of = |k: usize| idx.map_or(k as u32, |ix| ix[k]);
@@ -541,19 +564,24 @@ fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Opti
         .step_by(8)
         .map(|k| -> (f64, f64) { frame.to_2d(&points[index_of(k) as usize]).into() })
         .unzip();
-    let octagon = compass_octagon(Columns { u: &su, v: &sv })?;
-    let (planes, largest_offset) = octagon_planes(frame, &inward_lines(&octagon));
-    // f32 error of a depth: the rounding of the coefficients and of four
-    // operations, each 2^-24 of |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16
-    // ulps leave a wide margin. The floor adds 1 µm, far above the rounding
-    // of the f64 projection (1e-16 relative), so a point dropped here is
-    // strictly inside the octagon of the f64 coordinates too.
+    let sample = Columns { u: &su, v: &sv };
+    let dirs = directions();
+    let band_dirs: [[f64; 2]; BAND_EDGES] =
+        std::array::from_fn(|k| dirs[k * (DIRECTIONS / BAND_EDGES)]);
+    let polygon = extreme_polygon(sample, band_extremes(sample, &band_dirs).into_iter())?;
+    let (planes, largest_offset) = edge_planes::<BAND_EDGES>(frame, &inward_lines(&polygon));
+    // f32 error of a depth: the rounding of the coefficients and of at most
+    // four operations (three with fused multiply-adds), each 2^-24 of
+    // |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16 ulps leave a wide margin.
+    // The floor adds 1 µm, far above the rounding of the f64 projection
+    // (1e-16 relative), so a point dropped here is strictly inside the
+    // polygon of the f64 coordinates too.
     let ulps = 16.0 * f32::EPSILON;
     let floor = f64::from(ulps) * largest_offset + 1e-6;
     if !floor.is_finite() || floor >= 1e-3 {
         return None; // coordinates hundreds of metres out: f64 only
     }
-    let band = octagon_band(points, idx, &planes, ulps, floor as f32);
+    let band = polygon_band(points, idx, &planes, ulps, floor as f32);
     Some(band.into_iter().map(|k| index_of(k as usize)).collect())
 }
 
