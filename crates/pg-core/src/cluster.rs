@@ -517,7 +517,10 @@ impl CellGrid {
             let mut rc = find(&mut parent, c);
             let count = self.neighbours_into(c, true, &mut near);
             for &nb in &near[..count] {
-                if !has_core[nb as usize] {
+                // Most neighbours already hang straight off c's root (the
+                // cells of a surface join early): one load says so, without
+                // the walk, whose varying length mispredicted.
+                if !has_core[nb as usize] || parent[nb as usize] == rc {
                     continue;
                 }
                 let rn = find(&mut parent, nb);
