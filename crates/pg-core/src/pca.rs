@@ -374,23 +374,35 @@ impl Clusters {
             ));
         }
         let count = crate::check_labels(labels, points.len())?;
+        // Runs of equal labels, each counted and copied at once: a cloud in
+        // image order crosses an object once per image row, in runs of
+        // tens of points, and a count per point was a chain of
+        // read-modify-writes of the same counter.
+        let runs = || {
+            let mut at = 0;
+            std::iter::from_fn(move || {
+                let label = *labels.get(at)?;
+                let len = labels[at..].iter().take_while(|&&l| l == label).count();
+                at += len;
+                Some((label, at - len..at))
+            })
+            .filter(|&(label, _)| label >= 0)
+        };
         // offsets[k + 1] counts label k, then the prefix sum turns counts
         // into starts, and filling advances each start to its end.
         let mut offsets = vec![0usize; count + 1];
-        for &label in labels.iter().filter(|&&l| l >= 0) {
-            offsets[label as usize + 1] += 1;
+        for (label, run) in runs() {
+            offsets[label as usize + 1] += run.len();
         }
         for k in 1..=count {
             offsets[k] += offsets[k - 1];
         }
         let mut next = offsets[..count].to_vec();
         let mut grouped = vec![[0f32; 3]; offsets[count]];
-        for (p, &label) in points.iter().zip(labels) {
-            if label >= 0 {
-                let at = &mut next[label as usize];
-                grouped[*at] = *p;
-                *at += 1;
-            }
+        for (label, run) in runs() {
+            let at = &mut next[label as usize];
+            grouped[*at..*at + run.len()].copy_from_slice(&points[run.clone()]);
+            *at += run.len();
         }
         Ok(Self {
             points: grouped,
@@ -457,6 +469,35 @@ pub fn cluster_boxes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The run-wise gather groups exactly as a point-by-point one: each
+    /// cluster's points in input order, noise left out, on labels with
+    /// runs of every length (and empty labels).
+    #[test]
+    fn gather_groups_like_a_point_by_point_pass() {
+        let mut rng = crate::TestRng(5);
+        for trial in 0..50 {
+            let n = 1 + (rng.next_u64() % 400) as usize;
+            let k = 1 + (rng.next_u64() % 6) as i32;
+            let mut labels = Vec::with_capacity(n);
+            while labels.len() < n {
+                let label = (rng.next_u64() % (k as u64 + 1)) as i32 - 1;
+                let run = 1 + (rng.next_u64() % 12) as usize;
+                labels.extend(std::iter::repeat_n(label, run.min(n - labels.len())));
+            }
+            let points: Vec<Point3> = (0..n).map(|i| [i as f32, trial as f32, 0.0]).collect();
+            let got = Clusters::gather(&points, &labels).unwrap();
+            let top = labels.iter().copied().max().unwrap_or(-1);
+            assert_eq!(got.len(), (top + 1) as usize);
+            for c in 0..got.len() {
+                let want: Vec<Point3> = (0..n)
+                    .filter(|&i| labels[i] == c as i32)
+                    .map(|i| points[i])
+                    .collect();
+                assert_eq!(got.cluster(c), &want[..], "trial {trial}, cluster {c}");
+            }
+        }
+    }
 
     #[test]
     fn quantiles_match_numpy_linear() {
