@@ -127,6 +127,22 @@ def test_rigid_motion_preserves_hull_area(seed, q, t):
 
 
 @PROPS
+@given(seed=seeds)
+def test_hull_indices_in_any_layout_give_the_same_hull(seed):
+    # uint32 contiguous indices are borrowed, every other layout is converted:
+    # the same hull either way.
+    points = table_scene(seed)
+    plane, inliers, _ = g.segment_plane(points, distance_threshold=0.005, seed=1)
+    want = g.plane_hull(points, plane, inliers)
+    strided = np.repeat(inliers, 2)[::2]
+    assert not strided.flags["C_CONTIGUOUS"]
+    for layout in (strided, inliers.astype(np.int64), inliers.tolist()):
+        got = g.plane_hull(points, plane, layout)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+
+
+@PROPS
 @given(seed=seeds, q=quaternions, t=translations)
 def test_rigid_motion_moves_boxes(seed, q, t):
     rot, t = rotation_of(q), np.asarray(t)

@@ -168,10 +168,33 @@ pub fn polygon(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<[f64; 2]>> {
         .collect())
 }
 
+/// A 1-D index array: borrowed when it is a contiguous uint32 array (what
+/// `segment_plane` returns; a plane's inliers are most of a cloud), else
+/// converted.
+pub enum Indices<'py> {
+    Borrowed(PyReadonlyArray1<'py, u32>),
+    Converted(Vec<u32>),
+}
+
+impl std::ops::Deref for Indices<'_> {
+    type Target = [u32];
+
+    fn deref(&self) -> &[u32] {
+        match self {
+            // Contiguous by construction (see `indices`).
+            Self::Borrowed(a) => a.as_slice().unwrap_or_default(),
+            Self::Converted(v) => v,
+        }
+    }
+}
+
 /// Accept a 1-D uint32 index array (or any integer sequence).
-pub fn indices(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u32>> {
-    if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, u32>>() {
-        return Ok(a.as_array().to_vec());
+pub fn indices<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Indices<'py>> {
+    if let Ok(a) = obj.extract::<PyReadonlyArray1<'py, u32>>() {
+        if a.as_slice().is_ok() {
+            return Ok(Indices::Borrowed(a));
+        }
+        return Ok(Indices::Converted(a.as_array().to_vec()));
     }
     if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, i64>>() {
         return a
@@ -180,9 +203,11 @@ pub fn indices(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u32>> {
             .map(|&i| {
                 u32::try_from(i).map_err(|_| invalid(name, format!("index {i} out of range")))
             })
-            .collect();
+            .collect::<PyResult<Vec<u32>>>()
+            .map(Indices::Converted);
     }
     obj.extract::<Vec<u32>>()
+        .map(Indices::Converted)
         .map_err(|_| invalid(name, "expected a 1-D array of non-negative integer indices"))
 }
 

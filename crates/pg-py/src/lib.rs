@@ -502,9 +502,8 @@ fn plane_hull<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let idx = indices.map(|i| arrays::indices(i, "indices")).transpose()?;
-    let hull = run_serial(py, || {
-        pg_core::hull::plane_hull(pts, idx.as_deref(), &plane)
-    })?;
+    let idx = idx.as_deref();
+    let hull = run_serial(py, || pg_core::hull::plane_hull(pts, idx, &plane))?;
     Ok((
         rows_out(py, hull.polygon)?,
         points_out(py, hull.vertices)?,
@@ -923,6 +922,7 @@ fn recover_objects<'py>(
     let pts = arrays::points(coarse_points, "coarse_points")?;
     let pts = pts.as_slice("coarse_points")?;
     let pixels = arrays::indices(coarse_pixels, "coarse_pixels")?;
+    let pixels: &[u32] = &pixels;
     let labels = arrays::labels(labels, "labels")?;
     let labels = labels.as_slice("labels")?;
     let intr = pg_core::depth::Intrinsics {
@@ -950,7 +950,7 @@ fn recover_objects<'py>(
         min_object_points: count(min_object_points, "min_object_points")?,
     };
     let out = run(py, || {
-        pg_core::recover::recover_objects(image, &intr, plane, pts, &pixels, labels, &opts)
+        pg_core::recover::recover_objects(image, &intr, plane, pts, pixels, labels, &opts)
     })?;
     Ok((
         points_out(py, out.points)?,
