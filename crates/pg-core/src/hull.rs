@@ -27,7 +27,7 @@
 //! Complexity: O(N) for the filters, O(M log M) for the sort of the M
 //! survivors (M = N in the worst case, a cloud on a circle), O(M) chain.
 
-use crate::linalg::plane_basis;
+use crate::linalg::{plane_basis, ColumnBlock, COLUMN_BLOCK};
 use crate::{PgError, Point3, Result};
 use nalgebra::Vector3;
 
@@ -198,9 +198,16 @@ fn extreme_polygon(
 /// The polygon of the extremes of `sample` in the eight compass directions
 /// ([`extreme_polygon`]).
 fn compass_octagon(sample: Columns<'_>) -> Option<Vec<[f64; 2]>> {
+    extreme_polygon(
+        sample,
+        octagon_extremes(sample, &spaced_directions()).into_iter(),
+    )
+}
+
+/// `D` of the [`directions`], evenly spaced (`D` divides [`DIRECTIONS`]).
+fn spaced_directions<const D: usize>() -> [[f64; 2]; D] {
     let dirs = directions();
-    let compass: [[f64; 2]; 8] = std::array::from_fn(|k| dirs[k * (DIRECTIONS / 8)]);
-    extreme_polygon(sample, octagon_extremes(sample, &compass).into_iter())
+    std::array::from_fn(|k| dirs[k * (DIRECTIONS / D)])
 }
 
 /// The points `pts[ix]` as new columns.
@@ -459,11 +466,11 @@ pub struct PlaneHull {
 /// Below this many points [`plane_hull`] goes straight to the f64 filters.
 const PREFILTER_MIN_POINTS: usize = 4096;
 
-/// The first `N` edges of a convex polygon (repeated cyclically when it
-/// has fewer) as planes in the camera frame, `[ax, ay, az, b]` with
+/// The first [`BAND_EDGES`] edges of a convex polygon (repeated cyclically
+/// when it has fewer) as planes in the camera frame, `[ax, ay, az, b]` with
 /// `a . p + b` the (f64) depth of `p`'s projection inside the edge, rounded
 /// to f32; and the largest `|b|`.
-fn edge_planes<const N: usize>(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; N], f64) {
+fn edge_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; BAND_EDGES], f64) {
     let mut largest = 0f64;
     let planes = std::array::from_fn(|i| {
         let [a, b, c] = lines[i % lines.len()];
@@ -495,10 +502,11 @@ simd_dispatch! {
         slope: f32,
         floor: f32,
     ) -> Vec<u32> {
-        const BLOCK: usize = 64;
+        const BLOCK: usize = COLUMN_BLOCK;
         let n = ix.map_or(points.len(), <[u32]>::len);
-        let coef = |k: usize| -> [f32; BAND_EDGES] { std::array::from_fn(|i| planes[i][k]) };
-        let (ax, ay, az, b) = (coef(0), coef(1), coef(2), coef(3));
+        // Coefficient k of every edge.
+        let edges: [[f32; BAND_EDGES]; 4] =
+            std::array::from_fn(|k| std::array::from_fn(|i| planes[i][k]));
         // A function, not a closure: at 16 edges LLVM stopped inlining the
         // closure into the SIMD build, and the test ran scalar.
         #[inline(always)]
@@ -514,31 +522,21 @@ simd_dispatch! {
             }
             depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
         }
-        let edges = [ax, ay, az, b];
         let mut keep = Vec::with_capacity(n / 8 + 8);
-        let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
+        let mut columns = ColumnBlock::new();
         for start in (0..n).step_by(BLOCK) {
             let block = start..(start + BLOCK).min(n);
             let len = block.len();
-            let cols = xs.iter_mut().zip(&mut ys).zip(&mut zs);
-            // The gather's branch on `ix` per block, not per point.
+            // The gather's branch on `ix` per block, not per point. A short
+            // last block is padded, and its padding's flags cleared.
             match ix {
-                Some(ix) => {
-                    for (&i, ((x, y), z)) in ix[block].iter().zip(cols) {
-                        [*x, *y, *z] = points[i as usize];
-                    }
-                }
-                None => {
-                    for (p, ((x, y), z)) in points[block].iter().zip(cols) {
-                        [*x, *y, *z] = *p;
-                    }
-                }
+                Some(ix) => columns.gather(points, &ix[block], [0.0; 3]),
+                None => columns.load(&points[block], [0.0; 3]),
             }
-            // All 64 lanes (a fixed count vectorises best); past the end of
-            // a last, short block they hold an earlier block's points and
-            // their flags are cleared.
+            let ColumnBlock { xs, ys, zs } = &columns;
+            // All lanes: a fixed count vectorises best.
             let mut flags = [false; BLOCK];
-            for (((f, &x), &y), &z) in flags.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
+            for (((f, &x), &y), &z) in flags.iter_mut().zip(xs).zip(ys).zip(zs) {
                 *f = outside([x, y, z], &edges, slope, floor);
             }
             flags[len..].fill(false);
@@ -565,11 +563,11 @@ fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Opti
         .map(|k| -> (f64, f64) { frame.to_2d(&points[index_of(k) as usize]).into() })
         .unzip();
     let sample = Columns { u: &su, v: &sv };
-    let dirs = directions();
-    let band_dirs: [[f64; 2]; BAND_EDGES] =
-        std::array::from_fn(|k| dirs[k * (DIRECTIONS / BAND_EDGES)]);
-    let polygon = extreme_polygon(sample, band_extremes(sample, &band_dirs).into_iter())?;
-    let (planes, largest_offset) = edge_planes::<BAND_EDGES>(frame, &inward_lines(&polygon));
+    let polygon = extreme_polygon(
+        sample,
+        band_extremes(sample, &spaced_directions()).into_iter(),
+    )?;
+    let (planes, largest_offset) = edge_planes(frame, &inward_lines(&polygon));
     // f32 error of a depth: the rounding of the coefficients and of at most
     // four operations (three with fused multiply-adds), each 2^-24 of
     // |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16 ulps leave a wide margin.

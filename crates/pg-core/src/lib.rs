@@ -111,6 +111,15 @@ pub fn check_finite(points: &[Point3], arg: &'static str) -> Result<()> {
     }
 }
 
+/// The error for a cloud that a pass over it found non-finite (a stage that
+/// tests finiteness inside its own pass, instead of a pass of its own): that
+/// of [`check_finite`], which names the first bad point.
+pub(crate) fn non_finite_error(points: &[Point3], arg: &'static str) -> PgError {
+    check_finite(points, arg)
+        .err()
+        .unwrap_or_else(|| PgError::invalid(arg, "non-finite coordinate"))
+}
+
 /// Most RANSAC hypotheses one fit may draw ([`plane::segment_plane`],
 /// [`fit`]): a million takes a few seconds on a large cloud; past that a
 /// request is a hang, not a fit (the confidence stop needs 7 · 10^5 draws

@@ -44,6 +44,22 @@ impl ColumnBlock {
             self.zs[len..].fill(pad[2]);
         }
     }
+
+    /// Load `points[i]` for each `i` of `ix` (at most [`COLUMN_BLOCK`],
+    /// each in range), padding a short block with copies of `pad`.
+    #[inline(always)]
+    pub(crate) fn gather(&mut self, points: &[Point3], ix: &[u32], pad: Point3) {
+        let cols = self.xs.iter_mut().zip(&mut self.ys).zip(&mut self.zs);
+        for (((x, y), z), &i) in cols.zip(ix) {
+            [*x, *y, *z] = points[i as usize];
+        }
+        if ix.len() < COLUMN_BLOCK {
+            let len = ix.len().min(COLUMN_BLOCK);
+            self.xs[len..].fill(pad[0]);
+            self.ys[len..].fill(pad[1]);
+            self.zs[len..].fill(pad[2]);
+        }
+    }
 }
 
 simd_dispatch! {
@@ -54,7 +70,7 @@ simd_dispatch! {
     /// cloud's own extent, so a cloud far from the origin does not cancel.
     /// `None` for an empty cloud or a non-finite coordinate: it makes a sum
     /// non-finite, while finite f32 coordinates cannot overflow f64 squares.
-    fn moments_about_first(points: &[Point3]) -> Option<(Vector3<f64>, Matrix3<f64>)> {
+    pub(crate) fn mean_and_covariance(points: &[Point3]) -> Option<(Vector3<f64>, Matrix3<f64>)> {
         let first = *points.first()?;
         let s = first.map(f64::from);
         // Moments x, y, z, xx, xy, xz, yy, yz, zz, each in four lanes.
@@ -97,13 +113,6 @@ simd_dispatch! {
         );
         Some((Vector3::new(s[0], s[1], s[2]) + mean, cov))
     }
-}
-
-/// Centroid and covariance (normalised by N, as Open3D) of `points`, in
-/// f64; `None` when it is empty or has a non-finite coordinate (see
-/// `moments_about_first`).
-pub(crate) fn mean_and_covariance(points: &[Point3]) -> Option<(Vector3<f64>, Matrix3<f64>)> {
-    moments_about_first(points)
 }
 
 /// Axis-aligned bounds `(min, max)` of a cloud, or `None` when it is empty or

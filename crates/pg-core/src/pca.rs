@@ -84,9 +84,7 @@ pub fn pca(points: &[Point3]) -> Result<Pca> {
         return Err(PgError::too_few("pca", 0, 1));
     }
     let Some((mean, cov)) = mean_and_covariance(points) else {
-        // A non-finite coordinate: the check names it.
-        crate::check_finite(points, "points")?;
-        return Err(PgError::invalid("points", "non-finite moments"));
+        return Err(crate::non_finite_error(points, "points"));
     };
     if cov.trace() <= 0.0 {
         return Err(PgError::degenerate("pca", "all points are identical"));
@@ -263,9 +261,7 @@ pub fn plane_aligned_box(points: &[Point3], plane: &[f64; 4]) -> Result<Oriented
     let frame = plane_frame(plane)?;
     let (u, v, top, finite) = project_footprint(points, &frame);
     if !finite {
-        // A non-finite coordinate: the check names it.
-        crate::check_finite(points, "points")?;
-        return Err(PgError::invalid("points", "non-finite projection"));
+        return Err(crate::non_finite_error(points, "points"));
     }
     let hull_idx = convex_hull_columns(&u, &v)?;
     let hull: Vec<[f64; 2]> = hull_idx.iter().map(|&i| [u[i], v[i]]).collect();

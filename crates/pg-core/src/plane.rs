@@ -529,12 +529,9 @@ fn checked_sample(points: &[Point3], stride: usize) -> Result<Vec<Point3>> {
     let block = stride * (2048 / stride).max(1);
     let mut sample = Vec::with_capacity(points.len() / stride + 1);
     for chunk in points.chunks(block) {
-        crate::check_finite(chunk, "points").map_err(|_| {
-            // Again on the whole cloud, for the index of the bad point.
-            crate::check_finite(points, "points")
-                .err()
-                .unwrap_or_else(|| PgError::invalid("points", "non-finite coordinate"))
-        })?;
+        if crate::any_non_finite(chunk.as_flattened()) {
+            return Err(crate::non_finite_error(points, "points"));
+        }
         sample.extend(chunk.iter().step_by(stride));
     }
     Ok(sample)

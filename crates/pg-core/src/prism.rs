@@ -21,6 +21,7 @@
 //! micrometres of a limit) are decided in f64, so the result is the f64 one.
 
 use crate::hull::{plane_frame, PlaneFrame};
+use crate::linalg::{ColumnBlock, COLUMN_BLOCK};
 use crate::{PgError, Point3, Result};
 
 /// Height band and hull margin for [`prism_crop`].
@@ -64,9 +65,7 @@ pub fn prism_crop(
     let edges = edge_lines(polygon, opts.margin)?;
     let (candidates, finite) = height_band_candidates(points, &frame, opts);
     if !finite {
-        // The check names the bad coordinate.
-        crate::check_finite(points, "points")?;
-        return Err(PgError::invalid("points", "non-finite coordinate"));
+        return Err(crate::non_finite_error(points, "points"));
     }
     Ok(inside_prism(points, &candidates, &frame, &edges, opts))
 }
@@ -132,22 +131,22 @@ simd_dispatch! {
             let guard = ulps * (p[0].abs() + p[1].abs() + p[2].abs() + d_abs);
             (h + guard >= lo_h) & (h - guard <= hi_h)
         };
-        // Blocks of 64 points as coordinate columns first (a transpose), so
+        // Blocks of points as coordinate columns first (a transpose), so
         // the test is a plain loop over columns that vectorises 8 wide.
-        const BLOCK: usize = 64;
+        const BLOCK: usize = COLUMN_BLOCK;
         // Room for every point: reserved, not touched, so no candidate's push
         // reallocates (and copies) the list.
         let mut out = Vec::with_capacity(points.len());
         let blocks = points.chunks_exact(BLOCK);
         let tail = blocks.len() * BLOCK;
-        let (mut xs, mut ys, mut zs) = ([0f32; BLOCK], [0f32; BLOCK], [0f32; BLOCK]);
+        let mut columns = ColumnBlock::new();
         let mut zeros = [0f32; BLOCK];
         for (b, block) in blocks.enumerate() {
-            for (((x, y), z), p) in xs.iter_mut().zip(&mut ys).zip(&mut zs).zip(block) {
-                [*x, *y, *z] = *p;
-            }
+            // A whole block: no padding.
+            columns.load(block, [0.0; 3]);
+            let ColumnBlock { xs, ys, zs } = &columns;
             let mut flags = [false; BLOCK];
-            let cols = xs.iter().zip(&ys).zip(&zs);
+            let cols = xs.iter().zip(ys).zip(zs);
             for ((f, zero), ((&x, &y), &z)) in flags.iter_mut().zip(&mut zeros).zip(cols) {
                 *f = maybe(&[x, y, z]);
                 *zero += x * 0.0 + y * 0.0 + z * 0.0;

@@ -176,14 +176,14 @@ pub enum Indices<'py> {
     Converted(Vec<u32>),
 }
 
-impl std::ops::Deref for Indices<'_> {
-    type Target = [u32];
-
-    fn deref(&self) -> &[u32] {
+impl Indices<'_> {
+    pub fn as_slice(&self, name: &str) -> PyResult<&[u32]> {
         match self {
             // Contiguous by construction (see `indices`).
-            Self::Borrowed(a) => a.as_slice().unwrap_or_default(),
-            Self::Converted(v) => v,
+            Self::Borrowed(a) => a
+                .as_slice()
+                .map_err(|_| invalid(name, "array must be contiguous")),
+            Self::Converted(v) => Ok(v),
         }
     }
 }

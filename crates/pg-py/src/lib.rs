@@ -502,7 +502,7 @@ fn plane_hull<'py>(
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
     let idx = indices.map(|i| arrays::indices(i, "indices")).transpose()?;
-    let idx = idx.as_deref();
+    let idx = idx.as_ref().map(|i| i.as_slice("indices")).transpose()?;
     let hull = run_serial(py, || pg_core::hull::plane_hull(pts, idx, &plane))?;
     Ok((
         rows_out(py, hull.polygon)?,
@@ -922,7 +922,7 @@ fn recover_objects<'py>(
     let pts = arrays::points(coarse_points, "coarse_points")?;
     let pts = pts.as_slice("coarse_points")?;
     let pixels = arrays::indices(coarse_pixels, "coarse_pixels")?;
-    let pixels: &[u32] = &pixels;
+    let pixels = pixels.as_slice("coarse_pixels")?;
     let labels = arrays::labels(labels, "labels")?;
     let labels = labels.as_slice("labels")?;
     let intr = pg_core::depth::Intrinsics {
