@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -151,6 +154,41 @@ def test_results_do_not_depend_on_the_thread_count() -> None:
         pointgrasp.set_num_threads(before)
     for a, b in zip(one, two):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_long_render_stops_on_ctrl_c(threads: int) -> None:
+    """A render of a big image of a triangle soup (whose BVH prunes little)
+    takes about 45 s here; SIGINT half a second in must raise
+    KeyboardInterrupt within a few rows, and leave the scene usable."""
+    rng = np.random.default_rng(0)
+    vertices = (rng.random((9000, 3)) * 0.2 - 0.1).astype(np.float32)
+    vertices[:, 2] += 0.5
+    soup = RenderScene([(vertices, np.arange(9000, dtype=np.uint32).reshape(-1, 3))])
+    pose, depth = np.eye(4)[None], np.full((4096, 4096), 0.5, np.float32)
+    calls = {
+        "render": lambda: soup.render(pose, np.eye(4), 4096, 4096, 3200.0, 3200.0, 2047.5, 2047.5),
+        "shadow_mask": lambda: soup.shadow_mask(
+            pose, np.eye(4), depth, 3200.0, 3200.0, 2047.5, 2047.5
+        ),
+    }
+    before = pointgrasp.get_num_threads()
+    pointgrasp.set_num_threads(threads)
+    try:
+        for name, call in calls.items():
+            timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+            start = time.perf_counter()
+            timer.start()
+            try:
+                with pytest.raises(KeyboardInterrupt):
+                    call()
+            finally:
+                timer.cancel()
+            assert time.perf_counter() - start < 10.0, f"{name} took long to stop"
+        small = soup.render(pose, np.eye(4), 32, 24, 25.0, 25.0, 15.5, 11.5)
+        assert (small[0] > 0).any(), "the scene renders nothing after an interrupt"
+    finally:
+        pointgrasp.set_num_threads(before)
 
 
 def test_bad_input_is_rejected_clearly() -> None:

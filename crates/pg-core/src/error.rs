@@ -31,6 +31,10 @@ pub enum PgError {
     /// A model search (RANSAC, fitting) found nothing acceptable.
     #[error("{stage}: no model found: {msg}")]
     NotFound { stage: &'static str, msg: String },
+    /// The caller asked a long computation to stop (its cancel flag), and
+    /// it did, returning nothing.
+    #[error("{stage}: cancelled")]
+    Cancelled { stage: &'static str },
 }
 
 impl PgError {

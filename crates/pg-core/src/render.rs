@@ -39,12 +39,20 @@
 //! contains the point's projection (the segment is that camera's ray), the
 //! same exact culling as the render.
 //!
+//! Cancellation: [`Scene::render_cancellable`] and
+//! [`Scene::shadow_mask_cancellable`] test a flag before each row and
+//! return [`PgError::Cancelled`] once it is set, so a caller can stop a
+//! render that takes long (a big image of a triangle soup, whose BVH prunes
+//! little: seconds per megapixel) — the Python bindings set it on Ctrl-C.
+//!
 //! Complexity: building is O(T log T) per mesh of T triangles; a render is
 //! O(W H (log T + M)) for M meshes (BVH descent per candidate mesh), memory
 //! O(W H). Degenerate cases: empty meshes and out-of-range indices are
 //! rejected; meshes entirely behind the camera are never hit; a pose must be
 //! rigid (orthonormal rotation, last row `0 0 0 1`), scaling belongs in the
 //! vertices.
+
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::depth::Intrinsics;
 use crate::{PgError, Point3, Result};
@@ -181,6 +189,20 @@ impl Scene {
     /// [`PgError::Shape`] if there is not one pose per mesh;
     /// [`PgError::InvalidArgument`] for bad intrinsics or a non-rigid pose.
     pub fn render(&self, world_from_mesh: &[Pose], camera: &Camera) -> Result<Rendering> {
+        self.render_cancellable(world_from_mesh, camera, &AtomicBool::new(false))
+    }
+
+    /// [`Scene::render`], stopping with [`PgError::Cancelled`] once `cancel`
+    /// is set (tested before each row; the rows in flight finish).
+    ///
+    /// # Errors
+    /// As [`Scene::render`], and [`PgError::Cancelled`].
+    pub fn render_cancellable(
+        &self,
+        world_from_mesh: &[Pose],
+        camera: &Camera,
+        cancel: &AtomicBool,
+    ) -> Result<Rendering> {
         let intr = &camera.intrinsics;
         intr.validate()?;
         if intr.pixel_count() > MAX_RENDER_PIXELS {
@@ -218,6 +240,9 @@ impl Scene {
             .enumerate()
             .with_min_len(crate::par_min_len(1))
             .for_each(|(v, ((((depth, mesh), tri), normal), bary))| {
+                if cancel.load(Ordering::Relaxed) {
+                    return;
+                }
                 let y = ((v as f64 - cy) / fy) as Real;
                 let vi = v as i64;
                 // Meshes whose pixel rectangle spans this row, checked per pixel below.
@@ -237,6 +262,9 @@ impl Scene {
                     }
                 }
             });
+        if cancel.load(Ordering::Relaxed) {
+            return Err(PgError::Cancelled { stage: "render" });
+        }
         Ok(r)
     }
 
@@ -258,6 +286,30 @@ impl Scene {
         depth_m: &[f32],
         centre_cam: [f64; 3],
         tolerance_m: f64,
+    ) -> Result<Vec<bool>> {
+        self.shadow_mask_cancellable(
+            world_from_mesh,
+            camera,
+            depth_m,
+            centre_cam,
+            tolerance_m,
+            &AtomicBool::new(false),
+        )
+    }
+
+    /// [`Scene::shadow_mask`], stopping with [`PgError::Cancelled`] once
+    /// `cancel` is set (tested before each row).
+    ///
+    /// # Errors
+    /// As [`Scene::shadow_mask`], and [`PgError::Cancelled`].
+    pub fn shadow_mask_cancellable(
+        &self,
+        world_from_mesh: &[Pose],
+        camera: &Camera,
+        depth_m: &[f32],
+        centre_cam: [f64; 3],
+        tolerance_m: f64,
+        cancel: &AtomicBool,
     ) -> Result<Vec<bool>> {
         let intr = &camera.intrinsics;
         intr.validate()?;
@@ -307,6 +359,9 @@ impl Scene {
             .enumerate()
             .with_min_len(crate::par_min_len(1))
             .for_each(|(v, (row, depth_row))| {
+                if cancel.load(Ordering::Relaxed) {
+                    return;
+                }
                 let y = (v as f64 - cy) / fy;
                 for (u, (out, &z)) in row.iter_mut().zip(depth_row).enumerate() {
                     if !(z.is_finite() && z > 0.0) {
@@ -339,6 +394,11 @@ impl Scene {
                     });
                 }
             });
+        if cancel.load(Ordering::Relaxed) {
+            return Err(PgError::Cancelled {
+                stage: "shadow_mask",
+            });
+        }
         Ok(mask)
     }
 
@@ -947,6 +1007,41 @@ mod tests {
         let a = one.install(|| scene.render(&poses, &cam).unwrap());
         let b = scene.render(&poses, &cam).unwrap();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn a_set_cancel_flag_stops_a_render_and_an_unset_one_changes_nothing() {
+        let scene = Scene::new(vec![icosphere(0.1, 3), square(2.0)]).unwrap();
+        let cam = camera(80, 60, 70.0);
+        let poses = [translation(0.0, 0.0, 0.6), translation(0.0, 0.0, 0.8)];
+        let (unset, set) = (AtomicBool::new(false), AtomicBool::new(true));
+        let full = scene.render(&poses, &cam).unwrap();
+        assert_eq!(
+            scene.render_cancellable(&poses, &cam, &unset).unwrap(),
+            full
+        );
+        assert_eq!(
+            scene.render_cancellable(&poses, &cam, &set),
+            Err(PgError::Cancelled { stage: "render" })
+        );
+        let centre = [0.05, 0.0, 0.0];
+        let mask = scene
+            .shadow_mask(&poses, &cam, &full.depth_m, centre, 5e-4)
+            .unwrap();
+        let unset_mask = scene
+            .shadow_mask_cancellable(&poses, &cam, &full.depth_m, centre, 5e-4, &unset)
+            .unwrap();
+        assert_eq!(unset_mask, mask);
+        assert!(
+            mask.iter().any(|&m| m),
+            "the sphere casts no shadow on the square"
+        );
+        assert_eq!(
+            scene.shadow_mask_cancellable(&poses, &cam, &full.depth_m, centre, 5e-4, &set),
+            Err(PgError::Cancelled {
+                stage: "shadow_mask"
+            })
+        );
     }
 
     #[test]

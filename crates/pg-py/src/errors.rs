@@ -49,6 +49,9 @@ pub fn to_py(err: PgError) -> PyErr {
             DegenerateInputError::new_err(msg)
         }
         PgError::NotFound { .. } => NoModelFoundError::new_err(msg),
+        // Only `run_interruptible` sets a cancel flag, and it raises the
+        // signal's own exception instead; this is the fallback.
+        PgError::Cancelled { .. } => PointGraspError::new_err(msg),
     }
 }
 

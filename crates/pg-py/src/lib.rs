@@ -18,6 +18,7 @@ use numpy::{
     PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// mimalloc serves every Rust allocation of the extension, including the
@@ -179,17 +180,85 @@ fn run_on<T: Send>(
     });
     match out {
         Ok(r) => r.map_err(to_py),
-        Err(payload) => {
-            let what = payload
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| payload.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".into());
-            Err(errors::InternalError::new_err(format!(
-                "internal error in pointgrasp core: {what}"
-            )))
-        }
+        Err(payload) => Err(panic_error(payload)),
     }
+}
+
+/// The exception for a caught Rust panic (a bug in the core), with its message.
+fn panic_error(payload: Box<dyn std::any::Any + Send>) -> PyErr {
+    let what = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into());
+    errors::InternalError::new_err(format!("internal error in pointgrasp core: {what}"))
+}
+
+/// How often [`run_interruptible`] looks for a Python signal.
+const SIGNAL_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// As [`run`], for calls that can take seconds (rendering a large image):
+/// `f` runs on a helper thread (on the pool with more than one thread)
+/// while the calling thread waits without the GIL and, every
+/// [`SIGNAL_POLL`], takes it to check for Python signals. On one (Ctrl-C)
+/// it sets the flag `f` tests, waits for `f` to stop (the rows in flight)
+/// and raises the signal's exception, so a long render is interruptible
+/// like any Python loop. A helper thread costs tens of microseconds, far
+/// below what such calls compute.
+fn run_interruptible<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce(&AtomicBool) -> pg_core::Result<T> + Send,
+) -> PyResult<T> {
+    let pool = pool()?;
+    let pool = (pool.current_num_threads() > 1).then_some(&*pool);
+    let cancel = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let cancel = &cancel;
+        let worker = std::thread::Builder::new()
+            .name("pointgrasp-call".into())
+            .spawn_scoped(scope, move || {
+                let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match pool {
+                    Some(pool) => pool.install(|| f(cancel)),
+                    None => f(cancel),
+                }));
+                // The receiver outlives this thread (same scope); a failed
+                // send only means nobody waits any more.
+                let _ = done_tx.send(());
+                out
+            })
+            .map_err(|e| errors::InternalError::new_err(format!("cannot start a thread: {e}")))?;
+        // In a mutex only because `detach` wants what it borrows to be Sync.
+        let done_rx = Mutex::new(done_rx);
+        let mut interrupted = None;
+        loop {
+            let waited = py.detach(|| {
+                done_rx
+                    .lock()
+                    .map(|rx| rx.recv_timeout(SIGNAL_POLL))
+                    .map_err(|_| ())
+            });
+            match waited {
+                Ok(Err(std::sync::mpsc::RecvTimeoutError::Timeout)) => {}
+                // Done, or the worker is gone (it panicked past catch_unwind).
+                _ => break,
+            }
+            if interrupted.is_none() {
+                if let Err(signal) = py.check_signals() {
+                    cancel.store(true, Ordering::Relaxed);
+                    interrupted = Some(signal);
+                }
+            }
+        }
+        let out = py.detach(|| worker.join());
+        if let Some(signal) = interrupted {
+            return Err(signal);
+        }
+        match out {
+            Ok(Ok(r)) => r.map_err(to_py),
+            Ok(Err(payload)) | Err(payload) => Err(panic_error(payload)),
+        }
+    })
 }
 
 /// Set the number of worker threads the core uses (>= 1). Results do not

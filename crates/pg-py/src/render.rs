@@ -9,7 +9,7 @@
 
 use crate::arrays;
 use crate::errors::invalid;
-use crate::run;
+use crate::{run, run_interruptible};
 use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
     PyUntypedArray, PyUntypedArrayMethods,
@@ -90,7 +90,8 @@ impl RenderScene {
     /// (4, 4), pinhole intrinsics in pixels. Returns `(depth_m (H, W) float32
     /// z-depth, 0 = no hit; mesh_id (H, W) int32, -1 = none; triangle_id
     /// (H, W) int32, -1 = none; normal_cam (H, W, 3) float32 facing the
-    /// camera; barycentric (H, W, 3) float32)`.
+    /// camera; barycentric (H, W, 3) float32)`. Ctrl-C (any Python signal
+    /// whose handler raises) stops a long render and raises its exception.
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -121,7 +122,9 @@ impl RenderScene {
             camera_from_world: pose(camera_from_world, "camera_from_world")?,
         };
         let scene = self.inner.clone();
-        let r = run(py, move || scene.render(&poses, &camera))?;
+        let r = run_interruptible(py, move |cancel| {
+            scene.render_cancellable(&poses, &camera, cancel)
+        })?;
         let (h, w) = (height as usize, width as usize);
         Ok((
             PyArray1::from_vec(py, r.depth_m).reshape([h, w])?,
@@ -135,7 +138,8 @@ impl RenderScene {
     /// Stereo-occlusion shadow: (H, W) bool, true where the surface point of
     /// a pixel with depth (`depth_m` (H, W) float32, metres) is hidden from
     /// `centre_cam` (camera-frame point, default the D435 right imager 50 mm
-    /// along +x) by a mesh closer than the point minus `tolerance_m`.
+    /// along +x) by a mesh closer than the point minus `tolerance_m`. Ctrl-C
+    /// stops it, as it does `render`.
     #[pyo3(signature = (world_from_mesh, camera_from_world, depth_m, fx, fy, cx, cy, *, centre_cam=None, tolerance_m=5e-4))]
     #[allow(clippy::too_many_arguments)]
     fn shadow_mask<'py>(
@@ -178,8 +182,8 @@ impl RenderScene {
             )
         })?;
         let scene = self.inner.clone();
-        let mask = run(py, move || {
-            scene.shadow_mask(&poses, &camera, depth, centre, tolerance_m)
+        let mask = run_interruptible(py, move |cancel| {
+            scene.shadow_mask_cancellable(&poses, &camera, depth, centre, tolerance_m, cancel)
         })?;
         PyArray1::from_vec(py, mask).reshape([h, w])
     }
