@@ -47,7 +47,9 @@ class DepthConfig:
 class CoarseConfig:
     #: Plane, hull, crop and clustering run on every stride_px-th pixel
     #: (1/9 of the pixels at 3); each object's points are then recovered at
-    #: full resolution from its bounding box, so silhouettes stay exact.
+    #: full resolution from its bounding box, so silhouettes stay exact. Set for
+    #: 848x480: a camera with a shorter focal length gets a proportionally
+    #: smaller stride (424x240: 1), so the samples are no farther apart.
     stride_px: int = 3
     #: Optional voxel down-sampling of the coarse cloud (0 = off).
     voxel_m: float = 0.0
@@ -84,9 +86,14 @@ class PrismConfig:
 @dataclass
 class ClusterConfig:
     eps_m: float = 0.012
+    #: The radius grows past eps_m to this many times the coarse samples'
+    #: spacing (stride * z / fx) at the far objects' depth, so that objects seen
+    #: far away, at low resolution or at an angle do not fall apart (0 = fixed eps_m).
+    eps_spacing_factor: float = 2.5
     min_points: int = 6
     #: Clusters with fewer full-resolution points are ignored (a 2 cm marker
     #: at 0.6 m still has ~1000; fragments cut off by the image border have fewer).
+    #: Set for 848x480: scaled by (fx / fx_848x480)^2 at lower resolutions (min 30).
     min_object_points: int = 200
     #: Footprints thinner than this are slivers (edge pixels, shadows), not objects.
     min_object_extent_m: float = 0.007
@@ -116,7 +123,9 @@ class ShapeConfig:
     #: Box footprints less elongated than this are gripped across the line of sight.
     elongation_ratio: float = 1.2
     #: The same for irregular shapes: their depth-wise extent comes from the visible
-    #: front only, so only a clearly elongated footprint overrides the lateral axis.
+    #: front only (about half a round object's), so it counts double when the long
+    #: side runs across the line of sight, and only a clearly elongated footprint
+    #: overrides the lateral axis.
     irregular_elongation_ratio: float = 1.6
 
 

@@ -48,6 +48,41 @@ MAX_FIT_POINTS = 1000
 D435_FX_PX = 450.0
 #: The D435's axial depth noise, sigma(z) = SIGMA_PER_M2 * z^2 (``io``'s model).
 SIGMA_PER_M2 = D435_SUBPIXEL_RMS_PX / (D435_FX_PX * D435_BASELINE_M)
+#: The focal length (px) ``coarse.stride_px`` is set for: the D435's at 848x480.
+REFERENCE_FX_PX = Intrinsics.d435().fx
+
+
+def coarse_stride(stride_px: int, fx: float) -> int:
+    """The coarse grid's pixel stride for a camera of focal length ``fx``.
+
+    The samples must not be farther apart on a surface than ``stride_px`` puts
+    them at 848x480: at 424x240 every third pixel is twice as far apart, and
+    objects at 0.6 m fall apart into fragments in DBSCAN. So the stride
+    shrinks with the focal length (never below 1), and never grows past
+    ``stride_px`` (a finer camera just samples more finely).
+    """
+    return max(1, min(stride_px, int(stride_px * fx / REFERENCE_FX_PX + 1e-9)))
+
+
+def min_object_points(min_points: int, fx: float) -> int:
+    """``cluster.min_object_points`` (set for 848x480) for a camera of focal length
+    ``fx``: an object's pixel count scales with fx^2, so the same physical size
+    (a 2 cm marker at 0.6 m) passes at any resolution. Never raised, never below 30."""
+    scale = min(1.0, (fx / REFERENCE_FX_PX) ** 2)
+    return min(min_points, max(30, round(min_points * scale)))
+
+
+def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, z_m: F32) -> float:
+    """DBSCAN's radius for coarse points at depths ``z_m``: ``eps_m``, or more
+    where the coarse samples of a far object are farther apart than it can
+    bridge. Neighbours lie ``stride * z / fx`` apart on a surface facing the
+    camera and more on one seen at an angle, so the radius is at least
+    ``spacing_factor`` times that at the far objects' depth (the 90th
+    percentile of ``z_m``)."""
+    if len(z_m) == 0 or spacing_factor <= 0:
+        return eps_m
+    z_far = float(np.quantile(z_m, 0.9))
+    return max(eps_m, spacing_factor * stride * z_far / fx)
 
 
 @dataclass
@@ -163,6 +198,10 @@ class Pipeline:
             raise ValueError(
                 f"color image {np.asarray(color).shape[:2]} does not match depth {depth.shape}"
             )
+        gravity_vector = None if gravity is None else np.asarray(gravity, dtype=np.float64)
+        if gravity_vector is not None and gravity_vector.shape != (3,):
+            # A wrong shape is a caller's bug, not a bad IMU sample (those are ignored).
+            raise ValueError(f"gravity must be a 3-vector, got shape {gravity_vector.shape}")
         if depth.dtype == np.float64:
             depth = depth.astype(np.float32)
         depth = np.ascontiguousarray(depth)
@@ -172,7 +211,7 @@ class Pipeline:
             timings[name] = (now - since) * 1e3
             return now
 
-        stride = cfg.coarse.stride_px * cfg.depth.stride
+        stride = coarse_stride(cfg.coarse.stride_px, intrinsics.fx) * cfg.depth.stride
         pts, pix = g.depth_to_points(
             depth,
             intrinsics.fx,
@@ -198,7 +237,7 @@ class Pipeline:
             t = lap("voxel", t)
         prior = None
         if gravity is not None:
-            prior = np.asarray(gravity, dtype=np.float64).reshape(3)
+            prior = gravity_vector
             if not np.all(np.isfinite(prior)) or np.linalg.norm(prior) < 1e-6:
                 prior = None  # a broken IMU sample must not break the frame
         # The table's plane and outline need its shape, not every sample: RANSAC,
@@ -249,13 +288,30 @@ class Pipeline:
         if len(above) >= cfg.cluster.min_points:
             # np.take: a third of the time of fancy indexing on (N, 3) rows.
             above_pts = np.take(pts, above, axis=0)
-            labels = g.dbscan(above_pts, cfg.cluster.eps_m, cfg.cluster.min_points)
+            eps_m = cluster_radius(
+                cfg.cluster.eps_m,
+                cfg.cluster.eps_spacing_factor,
+                stride,
+                intrinsics.fx,
+                above_pts[:, 2],
+            )
+            labels = g.dbscan(above_pts, eps_m, cfg.cluster.min_points)
             t = lap("cluster", t)
+            min_points = min_object_points(cfg.cluster.min_object_points, intrinsics.fx)
             clouds = self._recover(
-                depth, depth_scale, intrinsics, above_pts, np.take(pix, above), labels, plane
+                depth,
+                depth_scale,
+                intrinsics,
+                above_pts,
+                np.take(pix, above),
+                labels,
+                plane,
+                stride=stride,
+                eps_m=eps_m,
+                min_points=min_points,
             )
             t = lap("recover", t)
-            objects = self._objects(clouds, plane, depth.shape)
+            objects = self._objects(clouds, plane, depth.shape, min_points)
             t = lap("objects", t)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FrameResult(frame, plane, objects, timings, timestamp_s)
@@ -271,10 +327,14 @@ class Pipeline:
         coarse_pix: npt.NDArray[np.uint32],
         labels: npt.NDArray[np.int32],
         plane: F64,
+        *,
+        stride: int,
+        eps_m: float,
+        min_points: int,
     ) -> list[tuple[F32, npt.NDArray[np.uint32]]]:
         """Each cluster's full-resolution points (``geometry.recover_objects``):
-        the pixels of its bounding box (grown by the coarse stride) whose points
-        are in the height band above the table and within eps of the cluster's
+        the pixels of its bounding box (grown by the coarse ``stride``) whose points
+        are in the height band above the table and within ``eps_m`` of the cluster's
         coarse points."""
         cfg = self.config
         pts, pix, offsets, _ = g.recover_objects(
@@ -287,8 +347,8 @@ class Pipeline:
             coarse_pts,
             coarse_pix,
             labels,
-            coarse_stride=cfg.coarse.stride_px * cfg.depth.stride,
-            radius_m=cfg.cluster.eps_m,
+            coarse_stride=stride,
+            radius_m=eps_m,
             depth_scale=depth_scale,
             min_depth_m=cfg.depth.min_depth_m,
             max_depth_m=cfg.depth.max_depth_m,
@@ -298,7 +358,7 @@ class Pipeline:
             noise_sigmas=cfg.prism.noise_sigmas,
             sigma_per_m2=SIGMA_PER_M2,
             max_height_m=cfg.prism.max_height_m,
-            min_object_points=cfg.cluster.min_object_points,
+            min_object_points=min_points,
         )
         return [(pts[a:b], pix[a:b]) for a, b in zip(offsets[:-1], offsets[1:])]
 
@@ -309,13 +369,14 @@ class Pipeline:
         clouds: list[tuple[F32, npt.NDArray[np.uint32]]],
         plane: F64,
         shape: tuple[int, ...],
+        min_points: int,
     ) -> list[ObjectResult]:
         cfg = self.config
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
             masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
         results = []
-        grasp_options = self._grasp_options()
+        grasp_options = self._grasp_options(min_points)
         for (obj, opix), mask in zip(clouds, masks):
             r = self._analyse(obj, opix, plane, shape, mask, grasp_options)
             if r is not None:
@@ -394,14 +455,15 @@ class Pipeline:
             part_labels=parts,
         )
 
-    def _grasp_options(self) -> dict[str, float | int]:
-        """The config, as ``geometry.grasp_object`` keywords."""
+    def _grasp_options(self, min_points: int) -> dict[str, float | int]:
+        """The config, as ``geometry.grasp_object`` keywords (``min_points``: the
+        frame's ``min_object_points``)."""
         cfg = self.config
         return {
             "max_fit_points": MAX_FIT_POINTS,
             "outlier_neighbours": cfg.outlier.nb_neighbors,
             "outlier_std_ratio": cfg.outlier.std_ratio,
-            "min_kept_points": cfg.cluster.min_object_points // 2,
+            "min_kept_points": min_points // 2,
             "footprint_trim": FOOTPRINT_TRIM,
             "min_extent_m": cfg.cluster.min_object_extent_m,
             "max_extent_m": cfg.cluster.max_object_extent_m,
