@@ -413,6 +413,35 @@ def test_out_of_order_frame_is_ignored() -> None:
         det.update(scene.observe([X], pos, R), float("nan"))
 
 
+@pytest.mark.parametrize("bogus_t", [1000.0, None])
+def test_a_clock_reset_or_a_frame_from_the_future_does_not_freeze_the_detector(
+    bogus_t: float | None,
+) -> None:
+    """One frame stamped far in the future, or a device clock that restarts near 0:
+    the frames after it are a new time base (a dropout), not a flood of stale ones."""
+    cfg = IntentConfig()
+    det = IntentDetector(cfg)
+    scene = Scene(3)
+    R = look_rotation(FORWARD_W)
+    pos = X.grasp_center_w - 0.25 * FORWARD_W
+    events: list[IntentEvent] = []
+    for k in range(int(12.0 * 30)):
+        t = k / 30
+        if bogus_t is None:
+            t_frame = 100.0 + t if t < 1.0 else t - 1.0  # the clock restarts at 1 s
+        else:
+            t_frame = bogus_t if k == 30 else t
+        events += det.update(scene.observe([X], pos, R), t_frame)
+    resets = [e for e in of(events, "stale") if e.reason == "clock_reset"]
+    assert len(resets) == 1, [e.to_json() for e in of(events, "stale")]
+    assert len([e for e in of(events, "stale") if e.reason == "out_of_order"]) == 0
+    grasps = of(events, "grasp")
+    assert len(grasps) == 1 and det.state is IntentState.HOLDING
+    # The dwell restarted at the reset: never a grasp straddling the discontinuity.
+    acquired = [e for e in of(events, "target") if e.track == grasps[0].track]
+    assert acquired[-1].t >= resets[0].t and grasps[0].t - acquired[-1].t >= cfg.dwell_s
+
+
 # --------------------------------------------------------------------------- release
 
 

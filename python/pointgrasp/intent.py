@@ -451,6 +451,20 @@ class IntentDetector:
             raise ValueError(f"t_s must be finite, got {t_s}")
         events: list[IntentEvent] = []
         frame = result.frame
+        if self._last_frame_t is not None and self._last_frame_t - t > self.config.max_frame_gap_s:
+            # Far in the past: the clock was reset (a camera re-enumerated, a time-domain
+            # switch), or the previous frame was stamped far in the future. Dropping every
+            # frame until the clock caught up would freeze the detector, so this is a new
+            # time base: a dropout (the dwell restarts), then frames as usual.
+            _log.warning(
+                "frame %s at %.3f s is %.3f s before the previous one: clock reset",
+                frame,
+                t,
+                self._last_frame_t - t,
+            )
+            events = self._go_stale(t, frame, t - self._last_frame_t, reason="clock_reset")
+            self._last_frame_t = None
+            return events + self.update(result, t, gravity)
         if self._last_frame_t is not None and t <= self._last_frame_t:
             # A frame from the past is stale by definition; using it could rewind the dwell.
             _log.warning("frame %s at %.3f s is not after the previous one: ignored", frame, t)
@@ -511,6 +525,29 @@ class IntentDetector:
         events.append(self._release_event(t, self._last_frame, track, "command"))
         self._end_cycle()
         return events
+
+    def grasp_failed(self, t_s: float, reason: str = "not_sent") -> list[IntentEvent]:
+        """Report that the hand is not holding after all: the last ``grasp`` never
+        reached the glove (not armed, faulted, refused, timed out, unplugged), or a
+        glove fault cut its motors. The detector must not wait for a lift that cannot
+        come: it leaves HOLDING for IDLE, still armed, and a fresh full dwell on the
+        object tries again. Returns the ``target_lost`` event (reason ``reason``) for
+        the held track; nothing when not HOLDING.
+        """
+        t = float(t_s)
+        if self._state is not IntentState.HOLDING or self._held is None:
+            return []
+        held = self._held
+        _log.warning("grasp of track %d failed (%s): back to idle", held.id, reason)
+        event = self._event(t, self._last_frame, "target_lost", held, reason=reason)
+        self._state = IntentState.IDLE
+        self._held = None
+        self._held_point = None
+        self._rest_height_m = None
+        self._lifted = False
+        self._reset_release()
+        self._clear_target()
+        return [event]
 
     # ------------------------------------------------------------------ tracking
 
@@ -956,9 +993,11 @@ class IntentDetector:
 
     # ------------------------------------------------------------------ staleness and events
 
-    def _go_stale(self, t: float, frame: str | None, gap_s: float) -> list[IntentEvent]:
+    def _go_stale(
+        self, t: float, frame: str | None, gap_s: float, reason: str = "frame_gap"
+    ) -> list[IntentEvent]:
         _log.warning("no fresh frame for %.3f s (last %s): dwell restarts", gap_s, frame)
-        events = [IntentEvent(t, frame, "stale", reason="frame_gap", detail={"gap_s": gap_s})]
+        events = [IntentEvent(t, frame, "stale", reason=reason, detail={"gap_s": gap_s})]
         if self._state is IntentState.TRACKING_TARGET and self._target is not None:
             # Never finish a dwell across a dropout: drop the target, re-acquire fresh.
             events.append(self._event(t, frame, "target_lost", self._target, reason="stale"))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import select
 import sys
@@ -126,11 +127,30 @@ def run_loop(
     keys = _Keys()
     viz = _Rerun(rerun_path) if rerun_path else None
     last_t: float | None = None
+    # A RELEASE that did not reach the glove is sent again every frame until one
+    # does: the detector has moved on, the hand must not stay closed.
+    release_pending = False
+    # Since the link came back, until the glove is seen armed or needing a human.
+    relinked = False
     try:
         for frame in source:
             arrived = time.perf_counter()
             arrived_mono = time.monotonic()  # the glove driver's clock
+            if glove is not None:
+                glove.keepalive()  # this loop is alive (the driver's liveness_timeout_s)
             t = frame.timestamp_s if frame.timestamp_s is not None else time.monotonic()
+            if not math.isfinite(t):
+                log.write(
+                    {
+                        "t": None,
+                        "frame": frame.stem,
+                        "event": "stale",
+                        "track": None,
+                        "centroid": None,
+                        "reason": "bad_timestamp",
+                    }
+                )
+                continue
             # Frames that did not come for too long: let the detector see the gap first.
             if last_t is not None and t - last_t > intent.config.max_frame_gap_s:
                 for ev in intent.tick(t):
@@ -146,17 +166,40 @@ def run_loop(
                 timestamp_s=t,
             )
             events = intent.update(result, t, getattr(frame, "gravity", None))
+            if release_pending:
+                retry = _send(glove, "release")
+                if retry["sent"]:
+                    release_pending = False
+                    log.write(
+                        {
+                            "t": t,
+                            "frame": frame.stem,
+                            "event": "release",
+                            "track": None,
+                            "centroid": None,
+                            "reason": "retry",
+                            **retry,
+                        }
+                    )
             for ev in events:
                 line = ev.to_json()
+                follow_up: list[Any] = []
                 if ev.event == "grasp":
                     line.update(_send_grasp(glove, ev, arrived_mono, ARMED_STATES, Fault))
-                    stats.grasps += 1
-                    if "latency_ms" in line:
-                        stats.grasp_latency_ms.append(line["latency_ms"])
+                    if line["sent"]:
+                        stats.grasps += 1
+                        if "latency_ms" in line:
+                            stats.grasp_latency_ms.append(line["latency_ms"])
+                    elif glove is not None:
+                        # The hand did not close: the detector must not wait for a lift.
+                        follow_up = intent.grasp_failed(t)
                 elif ev.event == "release":
                     line.update(_send(glove, "release"))
+                    release_pending = glove is not None and not line["sent"]
                     stats.releases += 1
                 log.write(line)
+                for fev in follow_up:
+                    log.write(fev.to_json())
             if glove is not None:
                 for gev in glove.pop_events():
                     if gev.kind.value in (
@@ -179,6 +222,7 @@ def run_loop(
                             }
                         )
                     elif gev.kind.value in ("reconnected", "state_changed", "fault_cleared"):
+                        relinked = relinked or gev.kind.value == "reconnected"
                         log.write(
                             {
                                 "t": t,
@@ -190,6 +234,8 @@ def run_loop(
                                 "message": gev.message,
                             }
                         )
+            if glove is not None:
+                relinked = _reconcile(glove, intent, log, t, frame.stem, relinked, stats)
             if on_result is not None:
                 on_result(frame, result, events)
             if viz is not None:
@@ -202,8 +248,10 @@ def run_loop(
             if key == "r":
                 for ev in intent.request_release(t):
                     line = ev.to_json()
-                    line.update(_send(glove, "release"))
-                    stats.releases += 1
+                    if ev.event == "release":
+                        line.update(_send(glove, "release"))
+                        release_pending = glove is not None and not line["sent"]
+                        stats.releases += 1
                     log.write(line)
             elif key == "s" and glove is not None:
                 log.write(
@@ -226,6 +274,53 @@ def run_loop(
         if status:
             print(file=sys.stderr)
     return stats
+
+
+def _reconcile(
+    glove: Any, intent: Any, log: Any, t: float, stem: str, relinked: bool, stats: Any
+) -> bool:
+    """Bring the detector and the glove back in line after a glove fault; returns
+    whether a reconnect is still being resolved.
+
+    A glove in FAULT has unpowered motors: a detector still HOLDING is told the hand
+    let go. After a reconnect, a glove whose only latched fault is HOST_LOST (the link
+    was down longer than its watchdog) is cleared and armed again, so the session goes
+    on, and so is one found DISARMED (it rebooted); any other latched fault
+    (overcurrent, a closing timeout, a STOP) waits for a human (a restart)."""
+    from pointgrasp.glove.protocol import (
+        ARMED_STATES,
+        LATCHING_FAULTS,
+        Fault,
+        GloveError,
+        GloveState,
+    )
+
+    st = glove.status
+    if st is None:
+        return relinked
+    state, faults = st.status.state, st.status.faults
+    if state is GloveState.FAULT:
+        for ev in intent.grasp_failed(t, reason="glove_fault"):
+            log.write(ev.to_json())
+    if not relinked or state in ARMED_STATES:
+        return False
+    if state is GloveState.BOOT:
+        return True  # not ready yet: look again next frame
+    host_lost_only = state is GloveState.FAULT and faults & LATCHING_FAULTS == Fault.HOST_LOST
+    if state is not GloveState.DISARMED and not host_lost_only:
+        return False  # STOPPED, or a fault that needs a human
+    line = {"t": t, "frame": stem, "event": "glove", "track": None, "centroid": None}
+    try:
+        if state is GloveState.FAULT:
+            glove.clear_fault()
+        glove.arm()
+    except GloveError as e:
+        stats.faults += 1
+        log.write({**line, "event": "fault", "kind": "rearm_failed", "message": str(e)})
+        return False
+    what = "HOST_LOST cleared and armed" if host_lost_only else "armed"
+    log.write({**line, "kind": "rearmed", "message": f"{what} after the reconnect"})
+    return False
 
 
 def _send(glove: Any | None, what: str) -> dict[str, Any]:
@@ -259,7 +354,7 @@ def _send_grasp(
     limits = [int(ev.current_limits_ma["flexion"]), int(ev.current_limits_ma["extension"])]
     try:
         rec = glove.grasp(targets, limits)
-    except GloveError as e:
+    except (GloveError, ValueError) as e:  # ValueError: a glove with another motor count
         return {"sent": False, "error": f"{type(e).__name__}: {e}"}
     out: dict[str, Any] = {"sent": True, "seq": rec.seq}
     if rec.written_s is not None:
@@ -333,8 +428,37 @@ class _Rerun:
 # ---- CLI ----------------------------------------------------------------------------
 
 
+#: With no loop iteration (``keepalive``) for this long, the driver stops its
+#: heartbeats and the glove's watchdog cuts the motors, so a hung loop cannot keep the
+#: hand closed. Far above a frame's wait at any camera rate; below the sources' 5 s
+#: frame timeout.
+LOOP_LIVENESS_S = 2.0
+#: The dwell and reach the CLI accepts: a dwell shorter than half a second is a
+#: twitch, not an intention; a reach beyond a metre is not the hand's.
+DWELL_RANGE_S = (0.5, 30.0)
+REACH_RANGE_M = (0.05, 1.0)
+
+
+def _check_glove(hello: Any, intent_config: Any) -> None:
+    """Refuse a glove the loop cannot drive: it sends two motor targets (flexion,
+    extension) with the intent config's current limits."""
+    from pointgrasp.glove.protocol import GloveError
+
+    if hello.motor_count != 2:
+        raise GloveError(
+            f"glove reports {hello.motor_count} motors; the loop drives 2 (flexion, extension)"
+        )
+    for name in ("flexion_current_limit_ma", "extension_current_limit_ma"):
+        limit = getattr(intent_config, name, None)
+        if limit is not None and limit > hello.max_current_ma:
+            raise GloveError(
+                f"intent {name} = {limit} mA is above the glove's maximum "
+                f"{hello.max_current_ma} mA: lower it, or every GRASP is refused"
+            )
+
+
 @contextlib.contextmanager
-def _open_glove(spec: str | None, console: Any) -> Iterator[Any]:
+def _open_glove(spec: str | None, console: Any, intent_config: Any = None) -> Iterator[Any]:
     if spec is None or spec == "none":
         yield None
         return
@@ -348,7 +472,8 @@ def _open_glove(spec: str | None, console: Any) -> Iterator[Any]:
         sim_ctx = PtySimulator()
     with sim_ctx as sim:
         port = sim.path if sim is not None else spec
-        with Glove(port) as glove:
+        with Glove(port, liveness_timeout_s=LOOP_LIVENESS_S) as glove:
+            _check_glove(glove.hello, intent_config)
             st = glove.get_status().status
             if st.state in (GloveState.STOPPED, GloveState.FAULT):
                 console.print(
@@ -364,6 +489,12 @@ def _intent_config(args: argparse.Namespace) -> Any:
 
     from pointgrasp.intent import IntentConfig
 
+    for name, value, (lo, hi) in (
+        ("--dwell", args.dwell, DWELL_RANGE_S),
+        ("--reach", args.reach, REACH_RANGE_M),
+    ):
+        if not lo <= value <= hi:  # NaN fails too
+            raise ValueError(f"{name} must be in {lo}..{hi}, got {value}")
     return replace(IntentConfig(), dwell_s=args.dwell, reach_m=args.reach)
 
 
@@ -399,6 +530,7 @@ def _run_cmd(args: argparse.Namespace) -> int:
     try:
         _set_threads(args.threads)
         config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
+        intent_config = _intent_config(args)
         source = open_source(
             args.source, **({} if args.realtime is None else {"realtime": args.realtime})
         )
@@ -406,12 +538,12 @@ def _run_cmd(args: argparse.Namespace) -> int:
         console.print(f"[red]error:[/] {escape(str(e))}")
         return 2
     try:
-        with source, _open_glove(args.glove, console) as glove:
+        with source, _open_glove(args.glove, console, intent_config) as glove:
             stats = run_loop(
                 source,
                 glove,
                 pipeline=Pipeline(config),
-                intent=IntentDetector(_intent_config(args)),
+                intent=IntentDetector(intent_config),
                 log_path=args.log,
                 echo=sys.stdout if args.print_events else None,
                 max_frames=args.max_frames,
@@ -421,6 +553,9 @@ def _run_cmd(args: argparse.Namespace) -> int:
     except GloveError as e:
         console.print(f"[red]glove error:[/] {escape(str(e))}")
         return 3
+    except SourceError as e:  # the camera stopped mid-run; the glove got its STOP on the way out
+        console.print(f"[red]camera error:[/] {escape(str(e))}; glove left in STOP")
+        return 4
     except KeyboardInterrupt:
         console.print("interrupted: glove left in STOP")
         return 0
@@ -470,7 +605,7 @@ def _demo_cmd(args: argparse.Namespace) -> int:
 
     intent = IntentDetector(_intent_config(args))
     source = open_source(str(scene), realtime=False)
-    with source, _open_glove("sim", console) as glove:
+    with source, _open_glove("sim", console, intent.config) as glove:
         stats = run_loop(
             source,
             glove,

@@ -1,0 +1,213 @@
+"""The live loop's safety rules (``pointgrasp.run``), with a stand-in pipeline that
+reports one object in reach every frame and a real driver on the simulated glove:
+a GRASP that does not reach the glove does not leave the detector holding; a RELEASE
+that fails is sent again; a link that drops for longer than the watchdog is re-armed
+after the reconnect; a glove the loop cannot drive is refused before it is armed; the
+CLI checks its dwell and reach before it touches the glove."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+import pointgrasp.run as run
+from pointgrasp.cli import main
+from pointgrasp.glove.driver import Glove, GloveTimeoutError
+from pointgrasp.glove.protocol import GloveError, GloveHello
+from pointgrasp.glove.sim import PtySimulator
+from pointgrasp.intent import IntentConfig, IntentDetector, IntentState
+from pointgrasp.results import FrameResult, ObjectResult, OrientedBox
+
+TABLE = np.array([0.0, -1.0, 0.0, 0.10])  # 10 cm below the camera, normal toward it
+
+
+def _object_in_reach(width_m: float = 0.05) -> ObjectResult:
+    centre = np.array([0.0, 0.0, 0.25])
+    half = np.array([width_m / 2, 0.0, 0.0])
+    return ObjectResult(
+        id=0,
+        mode="simple",
+        shape="cylinder",
+        centroid=centre.copy(),
+        grasp_points=np.stack([centre - half, centre + half]),
+        width=width_m,
+        axis=np.array([1.0, 0.0, 0.0]),
+        box=OrientedBox(centre.copy(), np.array([width_m, width_m, 0.08]), np.eye(3)),
+        n_points=500,
+        confidence=0.9,
+        truncated=False,
+    )
+
+
+class OneObjectPipeline:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def process(self, *args: Any, **kwargs: Any) -> FrameResult:
+        self.n += 1
+        return FrameResult(f"{self.n:06d}", TABLE.copy(), [_object_in_reach()], {})
+
+
+def frames(seconds: float, fps: float = 30.0, *, paced: bool = False) -> Iterator[Any]:
+    """Frames stamped 1/fps apart (``paced``: in real time, for the watchdog)."""
+    start = time.monotonic()
+    for k in range(int(seconds * fps)):
+        if paced:
+            time.sleep(max(0.0, start + k / fps - time.monotonic()))
+        else:
+            time.sleep(0.002)  # let the driver's threads run
+        yield SimpleNamespace(
+            timestamp_s=k / fps if not paced else time.monotonic(),
+            depth=None,
+            intrinsics=None,
+            color=None,
+            stem=f"{k:06d}",
+            depth_scale=1000.0,
+            gravity=None,
+        )
+
+
+def _loop(glove: Any, seconds: float, *, paced: bool = False) -> tuple[Any, IntentDetector]:
+    intent = IntentDetector()
+    stats = run.run_loop(
+        frames(seconds, paced=paced), glove, pipeline=OneObjectPipeline(), intent=intent
+    )
+    return stats, intent
+
+
+def _of(stats: Any, kind: str) -> list[dict[str, Any]]:
+    return [e for e in stats.events if e["event"] == kind]
+
+
+@pytest.fixture
+def armed_glove() -> Iterator[tuple[PtySimulator, Glove]]:
+    with PtySimulator() as sim, Glove(sim.path) as glove:
+        glove.arm()
+        glove.wait_for_status(lambda s: s.state.name == "ARMED_IDLE", 1.0)
+        yield sim, glove
+
+
+def test_a_grasp_that_times_out_is_tried_again_after_a_fresh_dwell(armed_glove) -> None:
+    _, glove = armed_glove
+    real, calls = glove.grasp, []
+
+    def fails_once(*args: Any) -> Any:
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            raise GloveTimeoutError("test: no reply to GRASP")
+        return real(*args)
+
+    glove.grasp = fails_once  # type: ignore[method-assign]
+    stats, intent = _loop(glove, 9.0)
+    grasps = _of(stats, "grasp")
+    assert [g["sent"] for g in grasps] == [False, True], grasps
+    # The detector left HOLDING at once, and the retry waited a whole new dwell.
+    lost = [e for e in _of(stats, "target_lost") if e.get("reason") == "not_sent"]
+    assert lost and lost[0]["t"] == grasps[0]["t"]
+    assert grasps[1]["t"] - grasps[0]["t"] >= IntentConfig().dwell_s
+    assert intent.state is IntentState.HOLDING
+    assert stats.grasps == 1
+
+
+def test_a_grasp_to_a_glove_that_is_not_armed_is_not_sent_and_not_held(armed_glove) -> None:
+    _, glove = armed_glove
+    glove.stop()
+    glove.wait_for_status(lambda s: s.state.name == "STOPPED", 1.0)
+    stats, intent = _loop(glove, 5.0)
+    grasps = _of(stats, "grasp")
+    assert grasps and not any(g["sent"] for g in grasps)
+    assert all("not armed" in g["error"] for g in grasps)
+    assert intent.state is not IntentState.HOLDING
+    assert stats.grasps == 0
+
+
+def test_a_release_that_fails_is_sent_again_until_it_is_delivered(armed_glove) -> None:
+    sim, glove = armed_glove
+    real, calls = glove.release, []
+
+    def fails_twice() -> Any:
+        calls.append(1)
+        if len(calls) <= 2:
+            raise GloveTimeoutError("test: no reply to RELEASE")
+        return real()
+
+    glove.release = fails_twice  # type: ignore[method-assign]
+    keys = iter([None] * 150 + ["r"])
+
+    class Keys:
+        def poll(self) -> str | None:
+            return next(keys, None)
+
+        def close(self) -> None:
+            pass
+
+    original = run._Keys
+    run._Keys = Keys  # type: ignore[misc]
+    try:
+        stats, _ = _loop(glove, 7.0)
+    finally:
+        run._Keys = original  # type: ignore[misc]
+    releases = _of(stats, "release")
+    assert [r["sent"] for r in releases] == [False, True], releases
+    assert releases[1]["reason"] == "retry"
+    assert len(calls) == 3
+    glove.wait_for_status(lambda s: s.state.name in ("OPENING", "ARMED_IDLE"), 2.0)
+    assert sim.glove.state.name in ("OPENING", "ARMED_IDLE")
+
+
+def test_a_link_down_longer_than_the_watchdog_is_rearmed_and_the_grasp_goes_through() -> None:
+    link = os.path.join(tempfile.mkdtemp(), "glove")
+    with PtySimulator(link_path=link) as sim, Glove(sim.path, reconnect_period_s=0.05) as glove:
+        glove.arm()
+
+        def glitch() -> None:
+            time.sleep(1.0)
+            sim.unplug()
+            time.sleep(0.5)  # > the 300 ms watchdog: the glove latches HOST_LOST
+            sim.replug()
+
+        threading.Thread(target=glitch, daemon=True).start()
+        stats, intent = _loop(glove, 8.0, paced=True)
+    kinds = [e.get("kind") for e in stats.events]
+    assert "disconnected" in kinds and "reconnected" in kinds and "rearmed" in kinds, kinds
+    sent = [g for g in _of(stats, "grasp") if g["sent"]]
+    assert len(sent) == 1
+    assert intent.state is IntentState.HOLDING
+
+
+def test_a_hung_loop_lets_the_watchdog_cut_the_motors() -> None:
+    with PtySimulator() as sim, Glove(sim.path, liveness_timeout_s=run.LOOP_LIVENESS_S) as glove:
+        glove.arm()
+        glove.keepalive()
+        time.sleep(run.LOOP_LIVENESS_S + 1.0)  # the loop "hangs"
+        assert sim.glove.state.name == "FAULT"
+        assert not sim.glove.motor_powered
+
+
+@pytest.mark.parametrize(
+    ("motors", "max_ma", "match"), [(3, 1000, "3 motors"), (2, 500, "above the glove's maximum")]
+)
+def test_a_glove_the_loop_cannot_drive_is_refused(motors: int, max_ma: int, match: str) -> None:
+    hello = GloveHello(1, 0, 0, 1, motors, 300, max_ma)
+    with pytest.raises(GloveError, match=match):
+        run._check_glove(hello, IntentConfig())
+    run._check_glove(GloveHello(1, 0, 0, 1, 2, 300, 1000), IntentConfig())
+
+
+@pytest.mark.parametrize(
+    "args", [["--dwell", "-1"], ["--dwell", "0.001"], ["--dwell", "nan"], ["--reach", "0"]]
+)
+def test_bad_dwell_or_reach_fails_before_the_glove_is_opened(args, monkeypatch, capsys) -> None:
+    opened = []
+    monkeypatch.setattr(run, "_open_glove", lambda *a, **k: opened.append(a))
+    assert main(["run", "--source", "synthetic", "--glove", "sim", *args]) == 2
+    assert not opened
+    assert args[0] in capsys.readouterr().err
