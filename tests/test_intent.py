@@ -442,6 +442,47 @@ def test_a_clock_reset_or_a_frame_from_the_future_does_not_freeze_the_detector(
     assert acquired[-1].t >= resets[0].t and grasps[0].t - acquired[-1].t >= cfg.dwell_s
 
 
+def _cylinder_at(centre: Sequence[float], width_m: float) -> ObjectResult:
+    c = np.asarray(centre, dtype=np.float64)
+    half = np.array([width_m / 2, 0.0, 0.0])
+    return ObjectResult(
+        id=0,
+        mode="simple",
+        shape="cylinder",
+        centroid=c.copy(),
+        grasp_points=np.stack([c - half, c + half]),
+        width=width_m,
+        axis=np.array([1.0, 0.0, 0.0]),
+        box=OrientedBox(c.copy(), np.array([width_m, width_m, 0.08]), np.eye(3)),
+        n_points=500,
+        confidence=0.9,
+        truncated=False,
+    )
+
+
+@pytest.mark.parametrize("swap_s", [2.95, 3.04])
+def test_an_object_replaced_within_the_gate_is_not_gripped_at_the_old_width(
+    swap_s: float,
+) -> None:
+    """A 3 cm object is the target; near the end of the dwell it is gone and a 9 cm one
+    sits 4 cm away, inside the association gate, so the track (and its dwell) carry
+    on. The grasp must wait until the track's widths agree and use the new width."""
+    det = IntentDetector()
+    table = np.array([0.0, -1.0, 0.0, 0.10])
+    events: list[IntentEvent] = []
+    for k in range(int(6.0 * 30)):
+        t = k / 30
+        o = (
+            _cylinder_at((0.0, 0.0, 0.25), 0.03)
+            if t < swap_s
+            else _cylinder_at((0.04, 0.0, 0.25), 0.09)
+        )
+        events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
+    (grasp,) = of(events, "grasp")
+    assert grasp.width == pytest.approx(0.09), grasp.to_json()
+    assert grasp.t >= swap_s + (IntentConfig().width_median_frames - 1) / 30 - 1e-9
+
+
 # --------------------------------------------------------------------------- release
 
 

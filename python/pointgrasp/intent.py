@@ -826,6 +826,7 @@ class IntentDetector:
             or fraction < cfg.min_observed_fraction
             or not self._in_zone(zone, keep=False)  # grasp inside the zone, not its margin
             or not self._graspable(tr)
+            or not _widths_agree(tr)
         ):
             return []
         return [self._grasp(t, frame, tr, zone, held_s, fraction)]
@@ -1025,6 +1026,25 @@ class IntentDetector:
             reason=reason,
             detail=detail or {},
         )
+
+
+#: The recent widths of a track agree when they span at most this much (metres), or
+#: this fraction of their median: a box whose grip flips between its two sides agrees,
+#: a 3 cm object replaced by a 9 cm one at the same place does not.
+WIDTH_AGREEMENT_M = 0.015
+WIDTH_AGREEMENT_FRACTION = 0.5
+
+
+def _widths_agree(tr: Track) -> bool:
+    """Whether the widths the grasp's median comes from describe one object. A track
+    can be handed another object (one picked up, another at its place within the
+    association gate); until its widths agree, the median could be the old object's,
+    and the glove would close to the wrong aperture."""
+    src = tr._widths_whole if tr._widths_whole else tr._widths
+    if not src:
+        return False
+    spread = max(src) - min(src)
+    return spread <= max(WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * tr.width_m)
 
 
 def _norm(v: Vec3) -> float:
