@@ -24,6 +24,7 @@ from pointgrasp.glove.protocol import (
     Frame,
     FrameDecoder,
     GetStatus,
+    GloveError,
     GloveHello,
     GloveState,
     Grasp,
@@ -562,3 +563,19 @@ def test_cli_registers_glove_sim(capsys: pytest.CaptureFixture[str], tmp_path: P
 def test_cli_main_rejects_bad_config(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["glove-sim", "--watchdog-ms", "0", "--duration-s", "0"]) == 2
     assert "bad configuration" in capsys.readouterr().err
+
+
+def test_a_link_path_that_is_a_regular_file_is_refused_and_kept(tmp_path) -> None:
+    precious = tmp_path / "notes.txt"
+    precious.write_text("user data\n")
+    with pytest.raises(GloveError, match="not a symlink"):
+        PtySimulator(link_path=precious).start()
+    assert precious.read_text() == "user data\n"
+
+
+def test_a_failed_start_leaves_no_descriptor_open(tmp_path) -> None:
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(5):
+        with pytest.raises(OSError):
+            PtySimulator(link_path=tmp_path / "missing-dir" / "glove").start()
+    assert len(os.listdir("/proc/self/fd")) == before

@@ -183,6 +183,30 @@ def test_a_link_down_longer_than_the_watchdog_is_rearmed_and_the_grasp_goes_thro
     assert intent.state is IntentState.HOLDING
 
 
+def test_a_glove_that_reboots_while_holding_ends_the_hold_and_is_rearmed(armed_glove) -> None:
+    sim, glove = armed_glove
+    intent = IntentDetector()
+
+    def reboot_at_5_s(frame: Any, result: Any, events: Any) -> None:
+        if frame.stem == "000150":
+            assert intent.state is IntentState.HOLDING
+            sim.glove.power_on()  # a brown-out: motors off, DISARMED after BOOT
+
+    stats = run.run_loop(
+        frames(10.0, paced=True),
+        glove,
+        pipeline=OneObjectPipeline(),
+        intent=intent,
+        on_result=reboot_at_5_s,
+    )
+    lost = [e for e in _of(stats, "target_lost") if e.get("reason") == "glove_fault"]
+    assert len(lost) == 1, [e["event"] for e in stats.events]
+    assert "glove_rebooted" in [e.get("kind") for e in stats.events]
+    assert "rearmed" in [e.get("kind") for e in stats.events]
+    sent = [g for g in _of(stats, "grasp") if g["sent"]]
+    assert len(sent) == 2 and sent[1]["t"] - lost[0]["t"] >= IntentConfig().dwell_s
+
+
 def test_a_hung_loop_lets_the_watchdog_cut_the_motors() -> None:
     with PtySimulator() as sim, Glove(sim.path, liveness_timeout_s=run.LOOP_LIVENESS_S) as glove:
         glove.arm()

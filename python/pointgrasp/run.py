@@ -221,8 +221,8 @@ def run_loop(
                                 "message": gev.message,
                             }
                         )
-                    elif gev.kind.value in ("reconnected", "state_changed", "fault_cleared"):
-                        relinked = relinked or gev.kind.value == "reconnected"
+                    else:  # every other kind: connected, reconnected, a reboot, a HELLO, ...
+                        relinked = relinked or gev.kind.value in ("reconnected", "glove_rebooted")
                         log.write(
                             {
                                 "t": t,
@@ -282,8 +282,8 @@ def _reconcile(
     """Bring the detector and the glove back in line after a glove fault; returns
     whether a reconnect is still being resolved.
 
-    A glove in FAULT has unpowered motors: a detector still HOLDING is told the hand
-    let go. After a reconnect, a glove whose only latched fault is HOST_LOST (the link
+    A glove in FAULT, STOPPED, DISARMED or BOOT has unpowered motors: a detector still
+    HOLDING is told the hand let go. After a reconnect, a glove whose only latched fault is HOST_LOST (the link
     was down longer than its watchdog) is cleared and armed again, so the session goes
     on, and so is one found DISARMED (it rebooted); any other latched fault
     (overcurrent, a closing timeout, a STOP) waits for a human (a restart)."""
@@ -299,7 +299,8 @@ def _reconcile(
     if st is None:
         return relinked
     state, faults = st.status.state, st.status.faults
-    if state is GloveState.FAULT:
+    if state in (GloveState.FAULT, GloveState.STOPPED, GloveState.DISARMED, GloveState.BOOT):
+        # The motors are off (a fault, a STOP, a reboot): whatever the detector held fell.
         for ev in intent.grasp_failed(t, reason="glove_fault"):
             log.write(ev.to_json())
     if not relinked or state in ARMED_STATES:

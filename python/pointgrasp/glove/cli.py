@@ -19,6 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from pointgrasp.glove.protocol import GloveError
 from pointgrasp.glove.sim import PtySimulator, SimConfig, SimEvent, SimulatedGlove
 
 __all__ = ["add_parser", "main", "run_glove_sim"]
@@ -157,7 +158,7 @@ def run_glove_sim(args: argparse.Namespace) -> int:
             stop.wait(timeout_s)
     except KeyboardInterrupt:
         pass
-    except OSError as exc:
+    except (OSError, GloveError) as exc:
         print(f"glove-sim: {exc}", file=sys.stderr)
         return 1
     finally:

@@ -808,6 +808,14 @@ class Glove:
             self._stale_reported = False
             self._report_changes(None if previous is None else previous.status, msg)
         elif isinstance(msg, GloveHello):
+            try:
+                # The same checks as the handshake's: a glove that restarted with other
+                # firmware or settings must not be driven as if it were the old one.
+                self._check_hello(msg)
+            except GloveError as e:
+                self._hello = msg
+                self._drop_link(f"glove announced settings the driver cannot use: {e}")
+                return
             self._hello = msg
             self._emit(EventKind.GLOVE_HELLO, f"glove announced itself: {self._describe_hello()}")
 

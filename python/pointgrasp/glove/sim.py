@@ -724,7 +724,16 @@ class PtySimulator:
     def start(self) -> PtySimulator:
         if self._thread is not None:
             raise GloveError("simulator already started")
-        self._open_pty()
+        link = self._link_path
+        if link is not None and (link.exists() or link.is_symlink()) and not link.is_symlink():
+            # The link is re-pointed with os.replace and removed on close: never do that
+            # to a file someone else put there.
+            raise GloveError(f"{link} exists and is not a symlink: pick another --link path")
+        try:
+            self._open_pty()
+        except OSError:
+            self._close_pty()  # no descriptor outlives a failed start
+            raise
         self.glove.power_on()
         self._thread = threading.Thread(target=self._run, name="glove-sim", daemon=True)
         self._thread.start()
@@ -772,19 +781,27 @@ class PtySimulator:
 
     def _open_pty(self) -> None:
         master, slave = os.openpty()
-        # Raw on both ends (the termios is shared): no echo, no CR/LF translation, no line
-        # buffering, even for bytes written before the driver opens and configures the port.
-        tty.setraw(master)
-        tty.setraw(slave)
-        os.set_blocking(master, False)
+        try:
+            # Raw on both ends (the termios is shared): no echo, no CR/LF translation, no
+            # line buffering, even for bytes written before the driver opens the port.
+            tty.setraw(master)
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            device_path = os.ttyname(slave)
+        except OSError:
+            os.close(master)
+            os.close(slave)
+            raise
         self._master, self._slave = master, slave
-        self._device_path = os.ttyname(slave)
+        self._device_path = device_path
         self._tx_backlog.clear()
         if self._link_path is not None:
             # Atomic re-point: a driver never sees a missing link, only the old or new target.
             tmp = self._link_path.with_name(self._link_path.name + ".tmp")
-            if tmp.is_symlink() or tmp.exists():
+            if tmp.is_symlink():
                 tmp.unlink()
+            elif tmp.exists():
+                raise OSError(f"{tmp} exists and is not a symlink")
             os.symlink(self._device_path, tmp)
             os.replace(tmp, self._link_path)
 
