@@ -384,15 +384,33 @@ def test_glove_that_reboots_on_replug_is_reported(tmp_path: Path) -> None:
 
 
 def test_command_in_flight_when_the_port_vanishes(sim: PtySimulator) -> None:
-    with connect(sim, reconnect_period_s=0.05) as glove:
+    # A long ACK wait (1 s x 3 tries), so the command is surely in flight when the port
+    # goes: the glove hears it but its replies are muted. The reader's drop of the link
+    # must fail it at once, not after the ACK timeouts.
+    with connect(sim, reconnect_period_s=0.05, ack_timeout_s=1.0, retries=2) as glove:
         glove.arm()
+        sim.set_tx_muted(True)
+        outcome: list[BaseException] = []
+
+        def command() -> None:
+            try:
+                glove.release()
+            except BaseException as e:  # handed to the test thread
+                outcome.append(e)
+
+        worker = threading.Thread(target=command)
+        worker.start()
+        time.sleep(0.2)  # written, waiting for its first ACK (1 s)
+        assert worker.is_alive() and not outcome
+        unplugged = time.monotonic()
         sim.unplug()
-        with pytest.raises(GloveDisconnectedError):
-            # Either the write fails or the reader drops the link while we wait for the ACK.
-            for _ in range(100):
-                glove.get_status()
-                time.sleep(0.01)
+        worker.join(timeout=5.0)
+        assert not worker.is_alive()
+        assert len(outcome) == 1 and isinstance(outcome[0], GloveDisconnectedError), outcome
+        # The ACK timeouts would take until 3 s after the write.
+        assert time.monotonic() - unplugged < 0.7, "failed by the ACK timeouts, not the drop"
         assert glove.command_log[-1].outcome == "disconnected"
+        sim.set_tx_muted(False)
 
 
 # ----------------------------------------------------------------------------- corruption
