@@ -382,8 +382,9 @@ fn shape_of(p: &Primitive) -> Shape {
 /// its width), and the camera sees at least half of the solid's width
 /// across the line of sight: so the solid's diameter must lie between the
 /// footprint's extent (minus noise) and ~1.3x it. Balls and lying cylinders
-/// rest on the table: their centre is ~r above it. This rejects a huge
-/// sphere through a flat face and a "cylinder" fitted to a studded brick.
+/// rest on the table: their centre is ~r above it, and they stand ~2r tall.
+/// This rejects a huge sphere through a flat face or a bowl's wall and a
+/// "cylinder" fitted to a studded brick.
 pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) -> bool {
     let [foot_long, foot_short, tall] = footprint.extent;
     let over = 1.3; // the solid may be wider than what is seen of it
@@ -393,6 +394,10 @@ pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) ->
     let height =
         |c: &[f64; 3]| (c[0] * plane[0] + c[1] * plane[1] + c[2] * plane[2] + plane[3]) / norm;
     let resting = |c: &[f64; 3], r: f64| (height(c) - r).abs() <= (0.3 * r).max(0.006);
+    // A ball or a lying cylinder stands 2r tall, and the camera sees most of that
+    // (the part hidden near the table is small): a bowl's shallow cap, which a big
+    // sphere fits well, is not one.
+    let tall_enough = |r: f64| tall + noise_m >= 1.2 * r;
     match *prim {
         Primitive::Cylinder {
             radius: r,
@@ -401,6 +406,7 @@ pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) ->
         } => foot_long <= under * 2.0 * r + noise_m && 2.0 * r <= over * foot_long,
         Primitive::Sphere { center, radius: r } => {
             resting(&center, r)
+                && tall_enough(r)
                 && foot_long <= under * 2.0 * r + noise_m
                 && 2.0 * r <= over * foot_long
         }
@@ -408,6 +414,7 @@ pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) ->
             center, radius: r, ..
         } => {
             resting(&center, r)
+                && tall_enough(r)
                 && foot_short <= under * 2.0 * r + noise_m
                 && 2.0 * r <= over * foot_short.max(tall)
         }
@@ -676,6 +683,36 @@ mod tests {
         let (_, _, axis, width, _) = irregular_of(&pts);
         assert!(axis.z.abs() > 0.99, "not across the narrow side: {axis:?}");
         assert!((width - 0.03).abs() < 0.003, "width {width}");
+    }
+
+    #[test]
+    fn a_sphere_is_not_plausible_for_a_shallow_bowl_but_is_for_a_ball() {
+        // PLANE: table z = 0.5, the camera above it (heights grow toward -z).
+        let sphere_at = |r: f64| Primitive::Sphere {
+            center: [0.02, 0.01, 0.5 - r],
+            radius: r,
+        };
+        let ball = sphere_front(0.035);
+        let ball_box = crate::pca::plane_aligned_box(&ball, &PLANE).unwrap();
+        assert!(plausible(&sphere_at(0.035), &PLANE, &ball_box));
+        // A bowl's wall: the band of a 10 cm sphere 4-7 cm above the table, 19 cm
+        // across but 3 cm tall, which the sphere fits exactly.
+        let mut bowl: Vec<Point3> = Vec::new();
+        for i in 0..120 {
+            let a = std::f64::consts::TAU * i as f64 / 120.0;
+            for k in 0..10 {
+                let h = 0.04 + 0.003 * k as f64;
+                let rh = (0.1f64 * 0.1 - (h - 0.1) * (h - 0.1)).sqrt();
+                bowl.push([
+                    (0.02 + rh * a.cos()) as f32,
+                    (0.01 + rh * a.sin()) as f32,
+                    (0.5 - h) as f32,
+                ]);
+            }
+        }
+        let bowl_box = crate::pca::plane_aligned_box(&bowl, &PLANE).unwrap();
+        assert!(bowl_box.extent[0] > 0.18, "{:?}", bowl_box.extent);
+        assert!(!plausible(&sphere_at(0.1), &PLANE, &bowl_box));
     }
 
     #[test]
