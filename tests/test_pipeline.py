@@ -79,6 +79,32 @@ def test_far_objects_at_low_resolution_are_found_whole(size):
         assert abs(o.width - true) < 3e-3, (s.kind, o.shape, o.width, true)
 
 
+def test_float_depth_in_millimetres_is_a_clear_error():
+    cam = Camera.look_at((0, 0.03, 0.03), 0.45, 45)
+    metres = render(SCENE, cam, INTR)
+    with pytest.raises(ValueError, match="millimetres"):
+        Pipeline().process(metres * 1000.0, INTR)
+    assert len(Pipeline().process(metres, INTR).objects) == len(SCENE)
+
+
+def test_camera_scale_follows_the_focal_length():
+    """The config is set for 848x480; other D435 modes scale the coarse stride, the
+    object pixel count, the noise model and the minimum range (facts.md)."""
+    from pointgrasp.pipeline import CameraScale
+
+    cfg = PipelineConfig()
+    ref = CameraScale.of(cfg, Intrinsics.d435().fx)
+    low = CameraScale.of(cfg, Intrinsics.d435(424, 240).fx)
+    high = CameraScale.of(cfg, Intrinsics.d435(1280, 720).fx)
+    assert (ref.stride, ref.min_object_points) == (3, 200)
+    assert (low.stride, low.min_object_points) == (1, 50)
+    assert (high.stride, high.min_object_points) == (3, 200)  # never coarser, never more
+    assert 0.17 <= ref.min_range_m <= 0.19 and 0.26 <= high.min_range_m <= 0.28
+    assert low.min_range_m == cfg.depth.min_depth_m  # the config's floor is the larger
+    assert low.sigma_per_m2 == pytest.approx(2 * ref.sigma_per_m2)
+    assert high.sigma_per_m2 < ref.sigma_per_m2
+
+
 def test_a_round_object_that_fits_no_primitive_is_gripped_across_its_width():
     """A cone seen from the side shows a footprint about 2:1 (its back is hidden):
     not elongation, so it is gripped across the line of sight at nearly its diameter,

@@ -32,7 +32,9 @@ class ConfigError(ValueError):
 
 @dataclass
 class DepthConfig:
-    #: D435 minimum range is ~0.17 m at 848x480; nearer depths are no data.
+    #: D435 minimum range is ~0.17 m at 848x480; nearer depths are no data. Objects
+    #: near the larger of this and the sensor's range at the frame's focal length
+    #: (fx * baseline / 126 px: 0.27 m at 1280x720) are flagged truncated.
     min_depth_m: float = 0.17
     #: Objects with points this close to min_depth_m may be cut by the minimum
     #: range (their near side is missing): they are flagged truncated.

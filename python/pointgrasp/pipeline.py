@@ -44,12 +44,23 @@ F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 #: Fitting more points than this adds time, not accuracy (noise already averages out).
 MAX_FIT_POINTS = 1000
-#: A nominal focal length for the noise model (848x480 depth: fx ~ 420-450 px).
-D435_FX_PX = 450.0
-#: The D435's axial depth noise, sigma(z) = SIGMA_PER_M2 * z^2 (``io``'s model).
-SIGMA_PER_M2 = D435_SUBPIXEL_RMS_PX / (D435_FX_PX * D435_BASELINE_M)
-#: The focal length (px) ``coarse.stride_px`` is set for: the D435's at 848x480.
+#: The focal length (px) the config's pixel counts and strides are set for: the
+#: D435's at 848x480.
 REFERENCE_FX_PX = Intrinsics.d435().fx
+#: The D435's largest disparity search: its minimum range is fx * baseline / this
+#: (facts.md: ~17-19 cm at 848x480, ~27 cm at 1280x720, ~10 cm at 424x240).
+D435_MAX_DISPARITY_PX = 126.0
+
+
+def sigma_per_m2(fx: float) -> float:
+    """The D435's axial noise coefficient, sigma(z) = this * z^2, at focal length ``fx``
+    (``io``'s model): the disparity error is in pixels of the depth stream's resolution."""
+    return D435_SUBPIXEL_RMS_PX / (fx * D435_BASELINE_M)
+
+
+def sensor_min_range_m(fx: float) -> float:
+    """The D435's minimum range at focal length ``fx`` (nearer surfaces have no depth)."""
+    return fx * D435_BASELINE_M / D435_MAX_DISPARITY_PX
 
 
 def coarse_stride(stride_px: int, fx: float) -> int:
@@ -70,6 +81,45 @@ def min_object_points(min_points: int, fx: float) -> int:
     (a 2 cm marker at 0.6 m) passes at any resolution. Never raised, never below 30."""
     scale = min(1.0, (fx / REFERENCE_FX_PX) ** 2)
     return min(min_points, max(30, round(min_points * scale)))
+
+
+#: No depth camera of this kind sees this far (metres): a float image whose typical
+#: depth is beyond it is in other units.
+MAX_PLAUSIBLE_DEPTH_M = 20.0
+
+
+def _check_metres(depth: F32) -> None:
+    """Float depth is metres; one in millimetres would silently find nothing (every
+    pixel beyond the range), so a typical depth past any sensor's range is an error.
+    On a sparse sample of the image: microseconds."""
+    sample = depth[::8, ::8]
+    valid = sample[np.isfinite(sample) & (sample > 0)]
+    if len(valid) and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
+        raise ValueError(
+            f"float depth must be in metres, but its median is {float(np.median(valid)):.0f}: "
+            "millimetres? Pass the raw uint16 image (with depth_scale) or divide by 1000"
+        )
+
+
+@dataclass(frozen=True)
+class CameraScale:
+    """The config's camera-dependent values for one frame's intrinsics: pixel strides
+    and counts set for 848x480 scaled to this focal length, and the D435 models."""
+
+    stride: int
+    min_object_points: int
+    sigma_per_m2: float
+    #: Nearer than this a surface has no depth: the config's floor, or the sensor's.
+    min_range_m: float
+
+    @classmethod
+    def of(cls, cfg: PipelineConfig, fx: float) -> CameraScale:
+        return cls(
+            stride=coarse_stride(cfg.coarse.stride_px, fx) * cfg.depth.stride,
+            min_object_points=min_object_points(cfg.cluster.min_object_points, fx),
+            sigma_per_m2=sigma_per_m2(fx),
+            min_range_m=max(cfg.depth.min_depth_m, sensor_min_range_m(fx)),
+        )
 
 
 def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, z_m: F32) -> float:
@@ -205,13 +255,16 @@ class Pipeline:
         if depth.dtype == np.float64:
             depth = depth.astype(np.float32)
         depth = np.ascontiguousarray(depth)
+        if depth.dtype == np.float32:
+            _check_metres(depth)
 
         def lap(name: str, since: float) -> float:
             now = time.perf_counter()
             timings[name] = (now - since) * 1e3
             return now
 
-        stride = coarse_stride(cfg.coarse.stride_px, intrinsics.fx) * cfg.depth.stride
+        scale = CameraScale.of(cfg, intrinsics.fx)
+        stride = scale.stride
         pts, pix = g.depth_to_points(
             depth,
             intrinsics.fx,
@@ -281,7 +334,7 @@ class Pipeline:
             max_height=cfg.prism.max_height_m,
             margin=cfg.prism.margin_m,
             noise_sigmas=cfg.prism.noise_sigmas,
-            sigma_per_m2=SIGMA_PER_M2,
+            sigma_per_m2=scale.sigma_per_m2,
         )
         t = lap("crop", t)
         objects: list[ObjectResult] = []
@@ -297,7 +350,6 @@ class Pipeline:
             )
             labels = g.dbscan(above_pts, eps_m, cfg.cluster.min_points)
             t = lap("cluster", t)
-            min_points = min_object_points(cfg.cluster.min_object_points, intrinsics.fx)
             clouds = self._recover(
                 depth,
                 depth_scale,
@@ -306,12 +358,11 @@ class Pipeline:
                 np.take(pix, above),
                 labels,
                 plane,
-                stride=stride,
+                scale=scale,
                 eps_m=eps_m,
-                min_points=min_points,
             )
             t = lap("recover", t)
-            objects = self._objects(clouds, plane, depth.shape, min_points)
+            objects = self._objects(clouds, plane, depth.shape, scale)
             t = lap("objects", t)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return FrameResult(frame, plane, objects, timings, timestamp_s)
@@ -328,12 +379,11 @@ class Pipeline:
         labels: npt.NDArray[np.int32],
         plane: F64,
         *,
-        stride: int,
+        scale: CameraScale,
         eps_m: float,
-        min_points: int,
     ) -> list[tuple[F32, npt.NDArray[np.uint32]]]:
         """Each cluster's full-resolution points (``geometry.recover_objects``):
-        the pixels of its bounding box (grown by the coarse ``stride``) whose points
+        the pixels of its bounding box (grown by the coarse stride) whose points
         are in the height band above the table and within ``eps_m`` of the cluster's
         coarse points."""
         cfg = self.config
@@ -347,7 +397,7 @@ class Pipeline:
             coarse_pts,
             coarse_pix,
             labels,
-            coarse_stride=stride,
+            coarse_stride=scale.stride,
             radius_m=eps_m,
             depth_scale=depth_scale,
             min_depth_m=cfg.depth.min_depth_m,
@@ -356,9 +406,9 @@ class Pipeline:
             stride=cfg.depth.stride,
             min_height_m=cfg.prism.min_height_m,
             noise_sigmas=cfg.prism.noise_sigmas,
-            sigma_per_m2=SIGMA_PER_M2,
+            sigma_per_m2=scale.sigma_per_m2,
             max_height_m=cfg.prism.max_height_m,
-            min_object_points=min_points,
+            min_object_points=scale.min_object_points,
         )
         return [(pts[a:b], pix[a:b]) for a, b in zip(offsets[:-1], offsets[1:])]
 
@@ -369,16 +419,16 @@ class Pipeline:
         clouds: list[tuple[F32, npt.NDArray[np.uint32]]],
         plane: F64,
         shape: tuple[int, ...],
-        min_points: int,
+        scale: CameraScale,
     ) -> list[ObjectResult]:
         cfg = self.config
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
             masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
         results = []
-        grasp_options = self._grasp_options(min_points)
+        grasp_options = self._grasp_options(scale)
         for (obj, opix), mask in zip(clouds, masks):
-            r = self._analyse(obj, opix, plane, shape, mask, grasp_options)
+            r = self._analyse(obj, opix, plane, shape, mask, grasp_options, scale)
             if r is not None:
                 r.id = len(results)
                 results.append(r)
@@ -392,9 +442,10 @@ class Pipeline:
         shape: tuple[int, ...],
         part_mask: npt.NDArray[np.integer] | None,
         grasp_options: dict[str, float | int],
+        scale: CameraScale,
     ) -> ObjectResult | None:
         cfg = self.config
-        truncated = self._truncated(obj, opix, shape)
+        truncated = self._truncated(obj, opix, shape, scale.min_range_m)
         # Footprint, size and height checks, primitive fits and the grasp: Rust
         # (pg_core::grasp); None when the cluster is not an object.
         m = g.grasp_object(obj, plane, **grasp_options)
@@ -455,21 +506,20 @@ class Pipeline:
             part_labels=parts,
         )
 
-    def _grasp_options(self, min_points: int) -> dict[str, float | int]:
-        """The config, as ``geometry.grasp_object`` keywords (``min_points``: the
-        frame's ``min_object_points``)."""
+    def _grasp_options(self, scale: CameraScale) -> dict[str, float | int]:
+        """The config, as ``geometry.grasp_object`` keywords, for one camera."""
         cfg = self.config
         return {
             "max_fit_points": MAX_FIT_POINTS,
             "outlier_neighbours": cfg.outlier.nb_neighbors,
             "outlier_std_ratio": cfg.outlier.std_ratio,
-            "min_kept_points": min_points // 2,
+            "min_kept_points": scale.min_object_points // 2,
             "footprint_trim": FOOTPRINT_TRIM,
             "min_extent_m": cfg.cluster.min_object_extent_m,
             "max_extent_m": cfg.cluster.max_object_extent_m,
             "min_height_m": cfg.prism.min_height_m,
             "noise_sigmas": cfg.prism.noise_sigmas,
-            "sigma_per_m2": SIGMA_PER_M2,
+            "sigma_per_m2": scale.sigma_per_m2,
             "seed": cfg.shape.seed,
             "iterations": cfg.shape.fit_iterations,
             "threshold": cfg.shape.fit_threshold_m,
@@ -480,7 +530,9 @@ class Pipeline:
             "irregular_elongation_ratio": cfg.shape.irregular_elongation_ratio,
         }
 
-    def _truncated(self, obj: F32, opix: npt.NDArray[np.uint32], shape: tuple[int, ...]) -> bool:
+    def _truncated(
+        self, obj: F32, opix: npt.NDArray[np.uint32], shape: tuple[int, ...], min_range_m: float
+    ) -> bool:
         cfg = self.config
         h, w = shape[:2]
         u = opix % w
@@ -488,4 +540,5 @@ class Pipeline:
         edge = cfg.depth.border_px + 2
         if u.min() < edge or v.min() < edge or u.max() >= w - edge or v.max() >= h - edge:
             return True
-        return bool(obj[:, 2].min() < cfg.depth.min_depth_m + cfg.depth.truncation_margin_m)
+        # Near the minimum range the object's near side may have no depth.
+        return bool(obj[:, 2].min() < min_range_m + cfg.depth.truncation_margin_m)
