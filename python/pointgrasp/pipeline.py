@@ -69,10 +69,13 @@ def coarse_stride(stride_px: int, fx: float) -> int:
     The samples must not be farther apart on a surface than ``stride_px`` puts
     them at 848x480: at 424x240 every third pixel is twice as far apart, and
     objects at 0.6 m fall apart into fragments in DBSCAN. So the stride
-    shrinks with the focal length (never below 1), and never grows past
+    shrinks with the focal length (the largest whose samples are at most 10 %
+    farther apart than the reference's; never below 1), and never grows past
     ``stride_px`` (a finer camera just samples more finely).
     """
-    return max(1, min(stride_px, int(stride_px * fx / REFERENCE_FX_PX + 1e-9)))
+    # 10 % slack: a camera whose fx is a few percent short of the reference (424 px for
+    # 848 wide) keeps the configured stride rather than dropping to 2/3 of it.
+    return max(1, min(stride_px, int(1.1 * stride_px * fx / REFERENCE_FX_PX)))
 
 
 def min_object_points(min_points: int, fx: float) -> int:
@@ -131,7 +134,10 @@ def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, 
     percentile of ``z_m``)."""
     if len(z_m) == 0 or spacing_factor <= 0:
         return eps_m
-    z_far = float(np.quantile(z_m, 0.9))
+    # On every 4th point, by partition: np.quantile costs 65 us on 5000 points, this 5.
+    z = np.ascontiguousarray(z_m[::4])
+    k = int(0.9 * (len(z) - 1))
+    z_far = float(np.partition(z, k)[k])
     return max(eps_m, spacing_factor * stride * z_far / fx)
 
 
