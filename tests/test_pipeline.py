@@ -105,39 +105,6 @@ def test_camera_scale_follows_the_focal_length():
     assert high.sigma_per_m2 < ref.sigma_per_m2
 
 
-def test_a_round_object_that_fits_no_primitive_is_gripped_across_its_width():
-    """A cone seen from the side shows a footprint about 2:1 (its back is hidden):
-    not elongation, so it is gripped across the line of sight at nearly its diameter,
-    not along it at its radius."""
-    from pointgrasp.synth import meshes as pm
-    from pointgrasp.synth import render_frame, scene_from_objects
-    from pointgrasp.synth.geometry import transform
-
-    cone = pm.ObjectModel(
-        "cone",
-        "procedural",
-        "simple",
-        pm.revolve(
-            "cone",
-            [(0, 0), (0.04, 0), (0.005, 0.10), (0, 0.10)],
-            segments=64,
-            color=(0.2, 0.6, 0.3),
-        ),
-        {},
-        None,
-    )
-    scene = scene_from_objects([(cone, transform(translation=[0.0, 0.0, 0.0]))])
-    cam = Camera.look_at((0, 0, 0.04), 0.4, 45)
-    frame = render_frame(scene, cam.world_from_camera, intrinsics=INTR, noise=False)
-    result = Pipeline().process(frame.depth_m, INTR)
-    (obj,) = result.objects
-    assert obj.shape == "irregular"
-    axis_world = cam.world_from_camera[:3, :3] @ obj.axis
-    view_world = cam.world_from_camera[:3, :3] @ np.array([0.0, 0.0, 1.0])
-    assert abs(axis_world[:2] @ view_world[:2]) / np.linalg.norm(view_world[:2]) < 0.2
-    assert 0.065 < obj.width < 0.085, obj.width
-
-
 def test_plane_normal_faces_camera_and_matches_truth():
     cam = Camera.look_at((0, 0, 0), 0.4, 50)
     result = Pipeline().process(render(SCENE[:1], cam, INTR), INTR)

@@ -125,9 +125,7 @@ class ShapeConfig:
     #: Box footprints less elongated than this are gripped across the line of sight.
     elongation_ratio: float = 1.2
     #: The same for irregular shapes: their depth-wise extent comes from the visible
-    #: front only (about half a round object's), so it counts double when the long
-    #: side runs across the line of sight, and only a clearly elongated footprint
-    #: overrides the lateral axis.
+    #: front only, so only a clearly elongated footprint overrides the lateral axis.
     irregular_elongation_ratio: float = 1.6
 
 

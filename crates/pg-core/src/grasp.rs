@@ -67,8 +67,6 @@ pub struct GraspOptions {
     /// Footprints more elongated than this are gripped across the narrow side
     /// (boxes; irregular shapes use the second ratio).
     pub elongation_ratio: f64,
-    /// The ratio for irregular shapes, whose short side counts double when
-    /// the long one runs across the line of sight (see `irregular_grasp`).
     pub irregular_elongation_ratio: f64,
 }
 
@@ -424,40 +422,20 @@ pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) ->
 
 /// No primitive fits: grip across the line of sight (the silhouette gives
 /// that width exactly), unless the footprint is clearly elongated, then
-/// across its narrow side.
-///
-/// The footprint is of the visible points only. When its long side runs
-/// across the line of sight and the object is at least as tall as that
-/// short side is long, the short side is the depth-wise extent of the front
-/// the camera sees, which for a round object (a bottle, a vase) is about
-/// half the solid's: so there it counts double before the elongation test,
-/// or every round object would be gripped along the line of sight at about
-/// its radius. (A low object, a banana, shows its top and so its depth.)
-///
-/// The width is the trimmed extent of the points along the chosen axis,
-/// measured directly rather than read off a rotated box, in a slab of points
-/// along the other axis. Across the narrow side the slab goes through the
-/// points' median position (for a banana the box's centre lies beside the
-/// fruit). Across the line of sight it is the widest of slabs at several
-/// depths: a round object's silhouette rim is at the back of what is seen,
-/// and a slab through the median of its front would be a chord in front of
-/// the widest section.
+/// across its narrow side. The width is the trimmed extent of the points
+/// along the chosen axis, measured directly rather than read off a rotated
+/// box, in the slab of points through their median position along the other
+/// axis (for a banana the box's centre lies beside the fruit).
 fn irregular_grasp(
     pts: &[Point3],
     footprint: &OrientedBox,
     lateral: &Vector3<f64>,
     opts: &GraspOptions,
 ) -> Choice {
-    let [long_m, short_m, tall_m] = footprint.extent;
+    let [long_m, short_m, _] = footprint.extent;
     let c = Vector3::from(footprint.center);
     let (mut axis, mut along) = (*lateral, unit(footprint.axis(2)).cross(lateral));
-    let long_across_sight = footprint.axis(0).dot(lateral).abs() >= std::f64::consts::FRAC_1_SQRT_2;
-    // Only a solid at least as tall as it is deep hides its back behind its
-    // front; a low one (a banana) shows its top, and so its whole depth.
-    let back_hidden = long_across_sight && tall_m >= short_m;
-    let short_bound_m = if back_hidden { 2.0 * short_m } else { short_m };
-    let across_narrow_side = long_m > opts.irregular_elongation_ratio * short_bound_m;
-    if across_narrow_side {
+    if long_m > opts.irregular_elongation_ratio * short_m {
         let short = footprint.axis(1);
         axis = if short.dot(lateral) >= 0.0 {
             short
@@ -471,44 +449,21 @@ fn irregular_grasp(
         .map(|p| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) - c)
         .collect();
     let s: Vec<f64> = rel.iter().map(|r| r.dot(&along)).collect();
+    let mid = quantile_linear(&mut s.clone(), 0.5);
     let half_slab = (0.1 * long_m).max(0.004);
-    let q = opts.footprint_trim;
-    // (width, slab position, extremes along the axis) of the slab at `mid`,
-    // or of all points when the slab holds too few to trim.
-    let slab_width = |mid: f64, all_if_few: bool| -> Option<(f64, f64, f64, f64)> {
-        let mut t: Vec<f64> = rel
-            .iter()
-            .zip(&s)
-            .filter(|(_, &si)| (si - mid).abs() <= half_slab)
-            .map(|(r, _)| r.dot(&axis))
-            .collect();
-        if t.len() < 20 {
-            if !all_if_few {
-                return None;
-            }
-            t = rel.iter().map(|r| r.dot(&axis)).collect();
-        }
-        let lo = quantile_linear(&mut t, q);
-        let hi = quantile_linear(&mut t, 1.0 - q);
-        Some(((hi - lo) / (1.0 - 2.0 * q), mid, lo, hi))
-    };
-    let mut sorted_s = s.clone();
-    let median = quantile_linear(&mut sorted_s, 0.5);
-    let mut best = slab_width(median, true);
-    if !across_narrow_side {
-        // Slabs from the median to the back of the visible points; `along`
-        // points away from the camera or toward it, so both ends are tried.
-        for depth_q in [0.1, 0.25, 0.75, 0.9] {
-            let mid = quantile_linear(&mut sorted_s, depth_q);
-            if let Some(slab) = slab_width(mid, false) {
-                if best.is_none_or(|b| slab.0 > b.0) {
-                    best = Some(slab);
-                }
-            }
-        }
+    let mut t: Vec<f64> = rel
+        .iter()
+        .zip(&s)
+        .filter(|(_, &si)| (si - mid).abs() <= half_slab)
+        .map(|(r, _)| r.dot(&axis))
+        .collect();
+    if t.len() < 20 {
+        t = rel.iter().map(|r| r.dot(&axis)).collect();
     }
-    // `slab_width(median, true)` always gives a slab.
-    let (width, mid, lo, hi) = best.unwrap_or((0.0, median, 0.0, 0.0));
+    let q = opts.footprint_trim;
+    let lo = quantile_linear(&mut t, q);
+    let hi = quantile_linear(&mut t, 1.0 - q);
+    let width = (hi - lo) / (1.0 - 2.0 * q);
     let center = c + along * mid + axis * ((lo + hi) * 0.5);
     (Shape::Irregular, center, axis, width, 0.5)
 }
@@ -637,39 +592,9 @@ mod tests {
     }
 
     #[test]
-    fn a_round_irregular_object_is_gripped_across_the_line_of_sight() {
-        // The visible front of an upright solid of revolution with radius
-        // 35 mm at z = 0.4: its footprint is 70 x 35 mm, a 2:1 ratio that
-        // is the unseen back half, not elongation.
-        let r = 0.035;
-        let mut pts = Vec::new();
-        for i in 0..60 {
-            let phi = std::f64::consts::PI * ((i as f64 + 0.5) / 60.0 - 0.5);
-            for k in 0..30 {
-                // A bulge, so that the radius changes with height.
-                let rk = r * (1.0 + 0.1 * (k as f64 / 29.0 * std::f64::consts::PI).sin());
-                pts.push([
-                    (rk * phi.sin()) as f32,
-                    (0.1 - 0.003 * k as f64) as f32,
-                    (0.4 - rk * phi.cos()) as f32,
-                ]);
-            }
-        }
-        let (_, center, axis, width, _) = irregular_of(&pts);
-        assert!(
-            axis.x.abs() > 0.99,
-            "gripped along the line of sight: {axis:?}"
-        );
-        // The widest section is 77 mm across (the bulge); the median slab
-        // of the front would give less, and the depth-wise extent about r.
-        assert!((width - 0.077).abs() < 0.004, "width {width}");
-        assert!(center.x.abs() < 0.003, "{center:?}");
-    }
-
-    #[test]
     fn a_laterally_elongated_irregular_object_is_gripped_across_its_narrow_side() {
         // A 180 x 30 mm bar across the view, seen whole from above (its top
-        // and its front): the ratio 6 is elongation even at double depth.
+        // and its front): a 6:1 footprint.
         let mut pts = Vec::new();
         for i in 0..90 {
             let x = i as f32 * 0.002 - 0.09;
@@ -713,6 +638,26 @@ mod tests {
         let bowl_box = crate::pca::plane_aligned_box(&bowl, &PLANE).unwrap();
         assert!(bowl_box.extent[0] > 0.18, "{:?}", bowl_box.extent);
         assert!(!plausible(&sphere_at(0.1), &PLANE, &bowl_box));
+    }
+
+    #[test]
+    fn a_tall_elongated_object_with_a_visible_top_is_gripped_across_its_narrow_side() {
+        // A drill-like block 140 x 64 mm, 190 mm tall, its long side across
+        // the view, seen from above the table: its flat front and its top give
+        // a 2.2:1 footprint with the whole depth visible, so it is elongated.
+        let mut pts = Vec::new();
+        for i in 0..70 {
+            let x = i as f32 * 0.002 - 0.07;
+            for j in 0..32 {
+                pts.push([x, 0.1 - 0.19, 0.4 + j as f32 * 0.002]); // the top
+            }
+            for k in 0..95 {
+                pts.push([x, 0.1 - k as f32 * 0.002, 0.4]); // the front face
+            }
+        }
+        let (_, _, axis, width, _) = irregular_of(&pts);
+        assert!(axis.z.abs() > 0.99, "gripped along its length: {axis:?}");
+        assert!((width - 0.064).abs() < 0.004, "width {width}");
     }
 
     #[test]
