@@ -327,7 +327,9 @@ fn choose_grasp(
     let Some(fit) = chosen else {
         return irregular_grasp(pts, footprint, lateral, opts);
     };
-    let confidence = fit.inlier_fraction * (-fit.rms / limit).exp();
+    // `limit` is 0 with a zero residual limit and no sensor noise: an exact fit
+    // then has confidence 1, not 0 / 0.
+    let confidence = fit.inlier_fraction * (-fit.rms / limit.max(f64::MIN_POSITIVE)).exp();
     match fit.primitive {
         Primitive::Sphere { center, radius } => (
             Shape::Sphere,
@@ -658,6 +660,28 @@ mod tests {
         let (_, _, axis, width, _) = irregular_of(&pts);
         assert!(axis.z.abs() > 0.99, "gripped along its length: {axis:?}");
         assert!((width - 0.064).abs() < 0.004, "width {width}");
+    }
+
+    #[test]
+    fn confidence_is_finite_with_a_zero_residual_limit_and_no_noise() {
+        let opts = GraspOptions {
+            irregular_rms_m: 0.0,
+            sigma_per_m2: 0.0,
+            ..Default::default()
+        };
+        // The top and front faces of an axis-aligned box: the box fit's residual
+        // is exactly 0, and so is the limit.
+        let mut pts = Vec::new();
+        for i in 0..60 {
+            for j in 0..20 {
+                pts.push([i as f32 * 0.002 - 0.06, j as f32 * 0.002 - 0.02, 0.47]);
+            }
+            for k in 0..15 {
+                pts.push([i as f32 * 0.002 - 0.06, -0.02, 0.47 + k as f32 * 0.002]);
+            }
+        }
+        let g = grasp_object(&pts, &PLANE, &opts).unwrap().unwrap();
+        assert!(g.confidence.is_finite(), "{}", g.confidence);
     }
 
     #[test]
