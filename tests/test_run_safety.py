@@ -235,3 +235,24 @@ def test_bad_dwell_or_reach_fails_before_the_glove_is_opened(args, monkeypatch, 
     assert main(["run", "--source", "synthetic", "--glove", "sim", *args]) == 2
     assert not opened
     assert args[0] in capsys.readouterr().err
+
+
+def test_frames_with_broken_stamps_are_skipped_and_still_count() -> None:
+    def nan_stamped() -> Iterator[Any]:
+        for k in range(1000):
+            yield SimpleNamespace(
+                timestamp_s=float("nan"),
+                depth=None,
+                intrinsics=None,
+                color=None,
+                stem=f"{k:06d}",
+                depth_scale=1000.0,
+                gravity=None,
+            )
+
+    pipeline = OneObjectPipeline()
+    stats = run.run_loop(
+        nan_stamped(), None, pipeline=pipeline, intent=IntentDetector(), max_frames=5
+    )
+    assert stats.frames == 5 and pipeline.n == 0
+    assert [e["reason"] for e in stats.events] == ["bad_timestamp"] * 5

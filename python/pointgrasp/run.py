@@ -150,6 +150,11 @@ def run_loop(
                         "reason": "bad_timestamp",
                     }
                 )
+                # Still a frame for --max-frames and the keys, or a source whose stamps
+                # are all broken could only be stopped with Ctrl-C.
+                stats.frames += 1
+                if keys.poll() == "q" or (max_frames is not None and stats.frames >= max_frames):
+                    break
                 continue
             # Frames that did not come for too long: let the detector see the gap first.
             if last_t is not None and t - last_t > intent.config.max_frame_gap_s:
@@ -166,6 +171,8 @@ def run_loop(
                 timestamp_s=t,
             )
             events = intent.update(result, t, getattr(frame, "gravity", None))
+            if release_pending and not _hand_may_be_closed(glove):
+                release_pending = False  # open, opening, or unpowered: nothing to undo
             if release_pending:
                 retry = _send(glove, "release")
                 if retry["sent"]:
@@ -274,6 +281,15 @@ def run_loop(
         if status:
             print(file=sys.stderr)
     return stats
+
+
+def _hand_may_be_closed(glove: Any) -> bool:
+    """Whether the glove's last STATUS leaves the hand possibly closed (closing or
+    holding, or no STATUS yet)."""
+    from pointgrasp.glove.protocol import GloveState
+
+    st = glove.status
+    return st is None or st.status.state in (GloveState.CLOSING, GloveState.HOLDING)
 
 
 def _reconcile(
