@@ -63,7 +63,8 @@ def main() -> int:
         generate_dataset(Path(tmp), spec)
         for scene in sorted(p for p in Path(tmp).iterdir() if (p / "depth").is_dir()):
             intent = TimedIntent(IntentConfig())
-            with open_source(str(scene)) as source, _open_glove("sim", console) as glove:
+            glove_ctx = _open_glove("sim", console, intent.config)
+            with open_source(str(scene)) as source, glove_ctx as glove:
                 stats = run_loop(source, glove, pipeline=Pipeline(), intent=intent)
             update_ms += intent.update_ms
             latencies += stats.grasp_latency_ms

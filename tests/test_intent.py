@@ -20,6 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from detections import cylinder_detection
 from pointgrasp.intent import (
     IntentConfig,
     IntentDetector,
@@ -442,24 +443,6 @@ def test_a_clock_reset_or_a_frame_from_the_future_does_not_freeze_the_detector(
     assert acquired[-1].t >= resets[0].t and grasps[0].t - acquired[-1].t >= cfg.dwell_s
 
 
-def _cylinder_at(centre: Sequence[float], width_m: float) -> ObjectResult:
-    c = np.asarray(centre, dtype=np.float64)
-    half = np.array([width_m / 2, 0.0, 0.0])
-    return ObjectResult(
-        id=0,
-        mode="simple",
-        shape="cylinder",
-        centroid=c.copy(),
-        grasp_points=np.stack([c - half, c + half]),
-        width=width_m,
-        axis=np.array([1.0, 0.0, 0.0]),
-        box=OrientedBox(c.copy(), np.array([width_m, width_m, 0.08]), np.eye(3)),
-        n_points=500,
-        confidence=0.9,
-        truncated=False,
-    )
-
-
 @pytest.mark.parametrize("swap_s", [2.95, 3.04])
 def test_an_object_replaced_within_the_gate_is_not_gripped_at_the_old_width(
     swap_s: float,
@@ -473,9 +456,9 @@ def test_an_object_replaced_within_the_gate_is_not_gripped_at_the_old_width(
     for k in range(int(6.0 * 30)):
         t = k / 30
         o = (
-            _cylinder_at((0.0, 0.0, 0.25), 0.03)
+            cylinder_detection((0.0, 0.0, 0.25), 0.03)
             if t < swap_s
-            else _cylinder_at((0.04, 0.0, 0.25), 0.09)
+            else cylinder_detection((0.04, 0.0, 0.25), 0.09)
         )
         events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
     (grasp,) = of(events, "grasp")

@@ -19,32 +19,15 @@ import numpy as np
 import pytest
 
 import pointgrasp.run as run
+from detections import cylinder_detection
 from pointgrasp.cli import main
 from pointgrasp.glove.driver import Glove, GloveTimeoutError
 from pointgrasp.glove.protocol import GloveError, GloveHello
 from pointgrasp.glove.sim import PtySimulator
 from pointgrasp.intent import IntentConfig, IntentDetector, IntentState
-from pointgrasp.results import FrameResult, ObjectResult, OrientedBox
+from pointgrasp.results import FrameResult
 
 TABLE = np.array([0.0, -1.0, 0.0, 0.10])  # 10 cm below the camera, normal toward it
-
-
-def _object_in_reach(width_m: float = 0.05) -> ObjectResult:
-    centre = np.array([0.0, 0.0, 0.25])
-    half = np.array([width_m / 2, 0.0, 0.0])
-    return ObjectResult(
-        id=0,
-        mode="simple",
-        shape="cylinder",
-        centroid=centre.copy(),
-        grasp_points=np.stack([centre - half, centre + half]),
-        width=width_m,
-        axis=np.array([1.0, 0.0, 0.0]),
-        box=OrientedBox(centre.copy(), np.array([width_m, width_m, 0.08]), np.eye(3)),
-        n_points=500,
-        confidence=0.9,
-        truncated=False,
-    )
 
 
 class OneObjectPipeline:
@@ -53,7 +36,22 @@ class OneObjectPipeline:
 
     def process(self, *args: Any, **kwargs: Any) -> FrameResult:
         self.n += 1
-        return FrameResult(f"{self.n:06d}", TABLE.copy(), [_object_in_reach()], {})
+        return FrameResult(
+            f"{self.n:06d}", TABLE.copy(), [cylinder_detection((0.0, 0.0, 0.25), 0.05)], {}
+        )
+
+
+def _frame(k: int, timestamp_s: float) -> SimpleNamespace:
+    """What a source yields, with nothing the stand-in pipeline reads."""
+    return SimpleNamespace(
+        timestamp_s=timestamp_s,
+        depth=None,
+        intrinsics=None,
+        color=None,
+        stem=f"{k:06d}",
+        depth_scale=1000.0,
+        gravity=None,
+    )
 
 
 def frames(seconds: float, fps: float = 30.0, *, paced: bool = False) -> Iterator[Any]:
@@ -64,15 +62,7 @@ def frames(seconds: float, fps: float = 30.0, *, paced: bool = False) -> Iterato
             time.sleep(max(0.0, start + k / fps - time.monotonic()))
         else:
             time.sleep(0.002)  # let the driver's threads run
-        yield SimpleNamespace(
-            timestamp_s=k / fps if not paced else time.monotonic(),
-            depth=None,
-            intrinsics=None,
-            color=None,
-            stem=f"{k:06d}",
-            depth_scale=1000.0,
-            gravity=None,
-        )
+        yield _frame(k, time.monotonic() if paced else k / fps)
 
 
 def _loop(glove: Any, seconds: float, *, paced: bool = False) -> tuple[Any, IntentDetector]:
@@ -238,21 +228,10 @@ def test_bad_dwell_or_reach_fails_before_the_glove_is_opened(args, monkeypatch, 
 
 
 def test_frames_with_broken_stamps_are_skipped_and_still_count() -> None:
-    def nan_stamped() -> Iterator[Any]:
-        for k in range(1000):
-            yield SimpleNamespace(
-                timestamp_s=float("nan"),
-                depth=None,
-                intrinsics=None,
-                color=None,
-                stem=f"{k:06d}",
-                depth_scale=1000.0,
-                gravity=None,
-            )
-
+    nan_stamped = (_frame(k, float("nan")) for k in range(1000))
     pipeline = OneObjectPipeline()
     stats = run.run_loop(
-        nan_stamped(), None, pipeline=pipeline, intent=IntentDetector(), max_frames=5
+        nan_stamped, None, pipeline=pipeline, intent=IntentDetector(), max_frames=5
     )
     assert stats.frames == 5 and pipeline.n == 0
     assert [e["reason"] for e in stats.events] == ["bad_timestamp"] * 5

@@ -540,13 +540,7 @@ class IntentDetector:
         held = self._held
         _log.warning("grasp of track %d failed (%s): back to idle", held.id, reason)
         event = self._event(t, self._last_frame, "target_lost", held, reason=reason)
-        self._state = IntentState.IDLE
-        self._held = None
-        self._held_point = None
-        self._rest_height_m = None
-        self._lifted = False
-        self._reset_release()
-        self._clear_target()
+        self._drop_hold()
         return [event]
 
     # ------------------------------------------------------------------ tracking
@@ -981,7 +975,8 @@ class IntentDetector:
             detail=detail or {},
         )
 
-    def _end_cycle(self) -> None:
+    def _drop_hold(self) -> None:
+        """To IDLE, with no target and nothing held."""
         self._clear_target()
         self._state = IntentState.IDLE
         self._held = None
@@ -989,6 +984,10 @@ class IntentDetector:
         self._rest_height_m = None
         self._lifted = False
         self._reset_release()
+
+    def _end_cycle(self) -> None:
+        """A release: nothing held, and disarmed until the zone is clear."""
+        self._drop_hold()
         self._armed = False
         self._clear_since_s = None
 

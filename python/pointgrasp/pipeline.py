@@ -97,9 +97,10 @@ def _check_metres(depth: F32) -> None:
     On a sparse sample of the image: microseconds."""
     sample = depth[::8, ::8]
     valid = sample[np.isfinite(sample) & (sample > 0)]
-    if len(valid) and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
+    median = float(np.median(valid)) if len(valid) else 0.0
+    if median > MAX_PLAUSIBLE_DEPTH_M:
         raise ValueError(
-            f"float depth must be in metres, but its median is {float(np.median(valid)):.0f}: "
+            f"float depth must be in metres, but its median is {median:.0f}: "
             "millimetres? Pass the raw uint16 image (with depth_scale) or divide by 1000"
         )
 
@@ -135,7 +136,7 @@ def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, 
     if len(z_m) == 0 or spacing_factor <= 0:
         return eps_m
     # On every 4th point, by partition: np.quantile costs 65 us on 5000 points, this 5.
-    z = np.ascontiguousarray(z_m[::4])
+    z = z_m[::4]  # np.partition copies it
     k = int(0.9 * (len(z) - 1))
     z_far = float(np.partition(z, k)[k])
     return max(eps_m, spacing_factor * stride * z_far / fx)

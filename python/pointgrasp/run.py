@@ -201,9 +201,7 @@ def run_loop(
                         # The hand did not close: the detector must not wait for a lift.
                         follow_up = intent.grasp_failed(t)
                 elif ev.event == "release":
-                    line.update(_send(glove, "release"))
-                    release_pending = glove is not None and not line["sent"]
-                    stats.releases += 1
+                    release_pending = _release(glove, line, stats)
                 log.write(line)
                 for fev in follow_up:
                     log.write(fev.to_json())
@@ -256,9 +254,7 @@ def run_loop(
                 for ev in intent.request_release(t):
                     line = ev.to_json()
                     if ev.event == "release":
-                        line.update(_send(glove, "release"))
-                        release_pending = glove is not None and not line["sent"]
-                        stats.releases += 1
+                        release_pending = _release(glove, line, stats)
                     log.write(line)
             elif key == "s" and glove is not None:
                 log.write(
@@ -338,6 +334,14 @@ def _reconcile(
     what = "HOST_LOST cleared and armed" if host_lost_only else "armed"
     log.write({**line, "kind": "rearmed", "message": f"{what} after the reconnect"})
     return False
+
+
+def _release(glove: Any | None, line: dict[str, Any], stats: LoopStats) -> bool:
+    """Send a RELEASE for the event ``line`` (its outcome goes into it); returns
+    whether it must be sent again (it did not reach a glove)."""
+    line.update(_send(glove, "release"))
+    stats.releases += 1
+    return glove is not None and not line["sent"]
 
 
 def _send(glove: Any | None, what: str) -> dict[str, Any]:
@@ -466,8 +470,8 @@ def _check_glove(hello: Any, intent_config: Any) -> None:
             f"glove reports {hello.motor_count} motors; the loop drives 2 (flexion, extension)"
         )
     for name in ("flexion_current_limit_ma", "extension_current_limit_ma"):
-        limit = getattr(intent_config, name, None)
-        if limit is not None and limit > hello.max_current_ma:
+        limit = getattr(intent_config, name)
+        if limit > hello.max_current_ma:
             raise GloveError(
                 f"intent {name} = {limit} mA is above the glove's maximum "
                 f"{hello.max_current_ma} mA: lower it, or every GRASP is refused"
@@ -475,7 +479,7 @@ def _check_glove(hello: Any, intent_config: Any) -> None:
 
 
 @contextlib.contextmanager
-def _open_glove(spec: str | None, console: Any, intent_config: Any = None) -> Iterator[Any]:
+def _open_glove(spec: str | None, console: Any, intent_config: Any) -> Iterator[Any]:
     if spec is None or spec == "none":
         yield None
         return

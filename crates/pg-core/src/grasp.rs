@@ -562,9 +562,8 @@ mod tests {
         assert_eq!(r, Err(NotAnObject::TooLarge));
     }
 
-    #[test]
-    fn an_elongated_box_is_gripped_across_its_narrow_side() {
-        // The top and front faces of a 12 x 4 x 3 cm box on the table.
+    /// The top and front faces of a 12 x 4 x 3 cm box on PLANE's table.
+    fn box_top_and_front() -> Vec<Point3> {
         let mut pts = Vec::new();
         for i in 0..60 {
             for j in 0..20 {
@@ -574,6 +573,12 @@ mod tests {
                 pts.push([i as f32 * 0.002 - 0.06, -0.02, 0.47 + k as f32 * 0.002]);
             }
         }
+        pts
+    }
+
+    #[test]
+    fn an_elongated_box_is_gripped_across_its_narrow_side() {
+        let pts = box_top_and_front();
         let g = grasp_object(&pts, &PLANE, &GraspOptions::default())
             .unwrap()
             .unwrap();
@@ -593,21 +598,28 @@ mod tests {
         irregular_grasp(pts, &footprint, &lateral, &GraspOptions::default())
     }
 
+    /// The top and front faces of a block on SIDE_PLANE's table, its long side
+    /// across the view and its front at z = 0.4, sampled every 2 mm: `long`,
+    /// `deep` and `tall` samples along x, z and up.
+    fn side_block(long: usize, deep: usize, tall: usize) -> Vec<Point3> {
+        let mut pts = Vec::new();
+        for i in 0..long {
+            let x = i as f32 * 0.002 - long as f32 * 0.001;
+            for j in 0..deep {
+                pts.push([x, 0.1 - tall as f32 * 0.002, 0.4 + j as f32 * 0.002]);
+            }
+            for k in 0..tall {
+                pts.push([x, 0.1 - k as f32 * 0.002, 0.4]);
+            }
+        }
+        pts
+    }
+
     #[test]
     fn a_laterally_elongated_irregular_object_is_gripped_across_its_narrow_side() {
         // A 180 x 30 mm bar across the view, seen whole from above (its top
         // and its front): a 6:1 footprint.
-        let mut pts = Vec::new();
-        for i in 0..90 {
-            let x = i as f32 * 0.002 - 0.09;
-            for j in 0..15 {
-                pts.push([x, 0.07, 0.4 + j as f32 * 0.002]);
-            }
-            for k in 0..15 {
-                pts.push([x, 0.1 - k as f32 * 0.002, 0.4]);
-            }
-        }
-        let (_, _, axis, width, _) = irregular_of(&pts);
+        let (_, _, axis, width, _) = irregular_of(&side_block(90, 15, 15));
         assert!(axis.z.abs() > 0.99, "not across the narrow side: {axis:?}");
         assert!((width - 0.03).abs() < 0.003, "width {width}");
     }
@@ -647,17 +659,7 @@ mod tests {
         // A drill-like block 140 x 64 mm, 190 mm tall, its long side across
         // the view, seen from above the table: its flat front and its top give
         // a 2.2:1 footprint with the whole depth visible, so it is elongated.
-        let mut pts = Vec::new();
-        for i in 0..70 {
-            let x = i as f32 * 0.002 - 0.07;
-            for j in 0..32 {
-                pts.push([x, 0.1 - 0.19, 0.4 + j as f32 * 0.002]); // the top
-            }
-            for k in 0..95 {
-                pts.push([x, 0.1 - k as f32 * 0.002, 0.4]); // the front face
-            }
-        }
-        let (_, _, axis, width, _) = irregular_of(&pts);
+        let (_, _, axis, width, _) = irregular_of(&side_block(70, 32, 95));
         assert!(axis.z.abs() > 0.99, "gripped along its length: {axis:?}");
         assert!((width - 0.064).abs() < 0.004, "width {width}");
     }
@@ -669,17 +671,9 @@ mod tests {
             sigma_per_m2: 0.0,
             ..Default::default()
         };
-        // The top and front faces of an axis-aligned box: the box fit's residual
-        // is exactly 0, and so is the limit.
-        let mut pts = Vec::new();
-        for i in 0..60 {
-            for j in 0..20 {
-                pts.push([i as f32 * 0.002 - 0.06, j as f32 * 0.002 - 0.02, 0.47]);
-            }
-            for k in 0..15 {
-                pts.push([i as f32 * 0.002 - 0.06, -0.02, 0.47 + k as f32 * 0.002]);
-            }
-        }
+        // An axis-aligned box: the box fit's residual is exactly 0, and so is
+        // the limit.
+        let pts = box_top_and_front();
         let g = grasp_object(&pts, &PLANE, &opts).unwrap().unwrap();
         assert!(g.confidence.is_finite(), "{}", g.confidence);
     }

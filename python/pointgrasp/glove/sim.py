@@ -725,7 +725,7 @@ class PtySimulator:
         if self._thread is not None:
             raise GloveError("simulator already started")
         link = self._link_path
-        if link is not None and (link.exists() or link.is_symlink()) and not link.is_symlink():
+        if link is not None and link.exists() and not link.is_symlink():
             # The link is re-pointed with os.replace and removed on close: never do that
             # to a file someone else put there.
             raise GloveError(f"{link} exists and is not a symlink: pick another --link path")
