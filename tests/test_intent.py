@@ -444,16 +444,17 @@ def test_a_clock_reset_or_a_frame_from_the_future_does_not_freeze_the_detector(
 
 
 @pytest.mark.parametrize("swap_s", [2.95, 3.04])
-def test_an_object_replaced_within_the_gate_is_not_gripped_at_the_old_width(
+def test_an_object_replaced_within_the_gate_gets_a_dwell_of_its_own(
     swap_s: float,
 ) -> None:
     """A 3 cm object is the target; near the end of the dwell it is gone and a 9 cm one
-    sits 4 cm away, inside the association gate, so the track (and its dwell) carry
-    on. The grasp must wait until the track's widths agree and use the new width."""
+    sits 4 cm away, inside the association gate, so the track carries on. The target is
+    dropped when the track's widths stop agreeing, and the grasp comes a whole dwell
+    after they agree again, at the new width."""
     det = IntentDetector()
     table = np.array([0.0, -1.0, 0.0, 0.10])
     events: list[IntentEvent] = []
-    for k in range(int(6.0 * 30)):
+    for k in range(int(8.0 * 30)):
         t = k / 30
         o = (
             cylinder_detection((0.0, 0.0, 0.25), 0.03)
@@ -461,9 +462,16 @@ def test_an_object_replaced_within_the_gate_is_not_gripped_at_the_old_width(
             else cylinder_detection((0.04, 0.0, 0.25), 0.09)
         )
         events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
+    cfg = IntentConfig()
+    (lost,) = of(events, "target_lost")
+    assert lost.reason == "width_changed" and swap_s <= lost.t < swap_s + 2 / 30
     (grasp,) = of(events, "grasp")
     assert grasp.width == pytest.approx(0.09), grasp.to_json()
-    assert grasp.t >= swap_s + (IntentConfig().width_median_frames - 1) / 30 - 1e-9
+    # Widths agree once the median's window holds only the new object's.
+    agree_s = swap_s + (cfg.width_median_frames - 1) / 30
+    assert grasp.t >= agree_s + cfg.dwell_s - 1e-9
+    (reacquired,) = [e for e in of(events, "target") if e.t > lost.t]
+    assert reacquired.track == grasp.track and grasp.t - reacquired.t >= cfg.dwell_s
 
 
 # --------------------------------------------------------------------------- release

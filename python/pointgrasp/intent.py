@@ -13,7 +13,8 @@ What
     2. picks as *target* the confirmed track whose grasp centre is closest to the
        palm ray (orthogonal distance R), in front of the hand, within reach and
        within a lateral tolerance, with enter/exit hysteresis and a switch margin so
-       two near-equal objects do not make the target flicker;
+       two near-equal objects do not make the target flicker; a target whose recent
+       widths stop agreeing (another object handed its track) is dropped;
     3. emits exactly one ``grasp`` (with flexion/extension motor targets and current
        limits from the grasp width) once the same target has held continuously for
        the dwell with fresh frames (no gap > ``max_frame_gap_s``) and was observed in
@@ -701,8 +702,13 @@ class IntentDetector:
         return _Zone(along, lateral)
 
     def _graspable(self, tr: Track) -> bool:
-        # The glove cannot close around something wider than its full aperture.
-        return tr.hits >= self.config.min_track_hits and tr.width_m <= self.config.max_aperture_m
+        # The glove cannot close around something wider than its full aperture; and a
+        # track whose recent widths disagree may have been handed another object.
+        return (
+            tr.hits >= self.config.min_track_hits
+            and tr.width_m <= self.config.max_aperture_m
+            and _widths_agree(tr)
+        )
 
     def _in_zone(self, z: _Zone, *, keep: bool) -> bool:
         cfg = self.config
@@ -744,6 +750,14 @@ class IntentDetector:
             zone = self._zone(cur)
             if not self._in_zone(zone, keep=True):
                 events.append(self._event(t, frame, "target_lost", cur, reason="left_zone"))
+                self._clear_target()
+                cur = None
+            elif not _widths_agree(cur):
+                # Another object took the target's place inside the association gate
+                # (one picked up, another beside it): the dwell so far was on the old
+                # one. The track is a candidate again once its widths agree, and then
+                # needs a whole dwell of its own.
+                events.append(self._event(t, frame, "target_lost", cur, reason="width_changed"))
                 self._clear_target()
                 cur = None
         if cur is not None:
@@ -820,7 +834,6 @@ class IntentDetector:
             or fraction < cfg.min_observed_fraction
             or not self._in_zone(zone, keep=False)  # grasp inside the zone, not its margin
             or not self._graspable(tr)
-            or not _widths_agree(tr)
         ):
             return []
         return [self._grasp(t, frame, tr, zone, held_s, fraction)]
