@@ -366,6 +366,27 @@ def test_port_vanishes_then_driver_reconnects_without_rearming(sim: PtySimulator
     assert order == [EventKind.DISCONNECTED, EventKind.RECONNECTED]
 
 
+def test_a_failing_reconnect_is_reported_once_per_kind_and_outage(sim: PtySimulator) -> None:
+    # Unplugged: every reopen fails. Replugged but mute (a device that never says
+    # HELLO): every handshake fails. Each is news once per outage, not every 50 ms.
+    with connect(sim, reconnect_period_s=0.05, hello_timeout_s=0.3) as glove:
+        for outage in range(2):
+            sim.unplug()
+            assert wait_until(lambda: not glove.connected, 1.0)
+            time.sleep(0.5)  # about ten failed reopens
+            sim.set_tx_muted(True)
+            sim.replug()
+            time.sleep(1.5)  # about four failed handshakes
+            failures = [
+                e.message for e in glove.pop_events() if e.kind is EventKind.RECONNECT_FAILED
+            ]
+            assert len(failures) == 2, failures
+            assert "handshake failed" not in failures[0]
+            assert "handshake failed" in failures[1]
+            sim.set_tx_muted(False)
+            assert wait_until(lambda: glove.connected, 2.0), f"outage {outage}"
+
+
 def test_glove_that_reboots_on_replug_is_reported(tmp_path: Path) -> None:
     config = SimConfig(reboot_on_replug=True)
     with PtySimulator(config=config, link_path=tmp_path / "glove") as sim:

@@ -276,7 +276,9 @@ class Glove:
         self._connected_s = 0.0
         self._last_glove_seq: int | None = None
         self._next_reconnect_s = 0.0
-        self._reconnect_failure_reported = False
+        # Which failures of this outage were reported ("open", "handshake"): once each,
+        # not every reconnect_period_s.
+        self._reconnect_failures_reported: set[str] = set()
         self._frames_received = 0
         self._bad_frames = 0
         self._missed_frames = 0
@@ -647,12 +649,19 @@ class Glove:
                 port.close()
         self._fail_pending(GloveDisconnectedError(f"glove link lost: {reason}"))
         self._next_reconnect_s = time.monotonic() + self._reconnect_period_s
-        self._reconnect_failure_reported = False
+        self._reconnect_failures_reported.clear()
         self._emit(
             EventKind.DISCONNECTED,
             f"glove link lost ({reason})"
             + ("; reconnecting" if self._reconnect else "; reconnect disabled"),
         )
+
+    def _report_reconnect_failure(self, stage: str, message: str) -> None:
+        # A port that stays away, or a device that opens but never says HELLO, fails
+        # every attempt: the first of each is news, the rest would flood the log.
+        if stage not in self._reconnect_failures_reported:
+            self._reconnect_failures_reported.add(stage)
+            self._emit(EventKind.RECONNECT_FAILED, message)
 
     def _try_reconnect(self) -> None:
         now = time.monotonic()
@@ -663,9 +672,7 @@ class Glove:
         try:
             port = self._open_port()
         except GloveError as exc:
-            if not self._reconnect_failure_reported:
-                self._reconnect_failure_reported = True
-                self._emit(EventKind.RECONNECT_FAILED, str(exc))
+            self._report_reconnect_failure("open", str(exc))
             return
         try:
             hello, early = self._handshake(port)
@@ -673,7 +680,7 @@ class Glove:
             with contextlib.suppress(Exception):
                 port.close()
             if not self._closing.is_set():
-                self._emit(EventKind.RECONNECT_FAILED, f"handshake failed: {exc}")
+                self._report_reconnect_failure("handshake", f"handshake failed: {exc}")
             return
         self._hello = hello
         self._last_glove_seq = None
