@@ -55,7 +55,7 @@ def test_detect_writes_the_documented_schema(dataset, tmp_path, capsys):
     assert [x["frame"] for x in lines] == ["000000", "000001"]  # the corrupt frame is skipped
     assert "000002" in capsys.readouterr().err  # ... and reported
     for rec in lines:
-        assert set(rec) == {"frame", "plane", "objects", "timings_ms"}
+        assert set(rec) == {"frame", "plane", "objects", "rejected", "timings_ms"}
         assert len(rec["plane"]) == 4 and rec["plane"][3] > 0
         assert len(rec["objects"]) == 2
         for o in rec["objects"]:

@@ -232,3 +232,37 @@ def test_config_rejects_values_past_the_core_limits(tmp_path, section, key, valu
     f.write_text(f"[{section}]\n{key} = {value}\n")
     with pytest.raises(ConfigError, match=rf"{section}\.{key} must be in"):
         PipelineConfig.from_toml(f)
+
+
+def test_a_45_cm_dowel_is_an_object_and_a_cluster_past_the_length_limit_is_rejected_with_why():
+    """Long graspable things (a broom handle, a pan) are objects; a cluster longer than
+    ``cluster.max_object_extent_m`` is listed in ``rejected`` with its reason, not
+    silently dropped."""
+    cam = Camera.look_at((0, 0, 0.02), 0.55, 55)
+    depth = render([Shape("lying", (0.0, 0.0), (0.015, 0.45))], cam, INTR)
+    result = Pipeline().process(depth, INTR)
+    (dowel,) = result.objects
+    assert dowel.shape == "cylinder" and abs(dowel.width - 0.03) < 2e-3
+    assert result.rejected == []
+    cfg = PipelineConfig()
+    cfg.cluster.max_object_extent_m = 0.3
+    result = Pipeline(cfg).process(depth, INTR)
+    assert result.objects == []
+    (rejected,) = result.rejected
+    assert rejected.reason == "too_large" and not rejected.truncated
+    world = cam.world_from_camera[:3, :3] @ rejected.centroid + cam.world_from_camera[:3, 3]
+    assert math.hypot(world[0], world[1]) < 0.02  # it names where the dowel is
+    assert result.to_json()["rejected"][0]["reason"] == "too_large"
+
+
+def test_a_tall_box_seen_from_nearer_than_the_minimum_depth_is_reported_cut():
+    """From 30 cm, a 20 cm tall box's top is inside the D435's minimum range: only its
+    front face has depth, a footprint a sliver thick. It cannot be gripped from that
+    view, and the frame says so (too_small, truncated) instead of saying nothing."""
+    cam = Camera.look_at((0, 0, 0.02), 0.3, 65)
+    result = Pipeline().process(
+        render([Shape("box", (0.0, 0.0), (0.04, 0.04, 0.2))], cam, INTR), INTR
+    )
+    assert result.objects == []
+    (rejected,) = result.rejected
+    assert rejected.reason == "too_small" and rejected.truncated

@@ -99,8 +99,11 @@ class ClusterConfig:
     min_object_points: int = 200
     #: Footprints thinner than this are slivers (edge pixels, shadows), not objects.
     min_object_extent_m: float = 0.007
-    #: Larger footprints are furniture or clutter, not graspable objects.
-    max_object_extent_m: float = 0.35
+    #: Longer footprints are furniture or clutter, not graspable objects (a 40 cm
+    #: pan or broom handle is within; whether the hand can close around the width is
+    #: the intent's ``max_aperture_m``). Rejected clusters are listed in the
+    #: frame's ``rejected``.
+    max_object_extent_m: float = 0.6
 
 
 @dataclass

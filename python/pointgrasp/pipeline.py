@@ -36,7 +36,7 @@ from pointgrasp import geometry as g
 from pointgrasp.config import PipelineConfig
 from pointgrasp.errors import DegenerateInputError, NoModelFoundError
 from pointgrasp.io import D435_BASELINE_M, D435_SUBPIXEL_RMS_PX, Intrinsics
-from pointgrasp.results import FrameResult, ObjectResult, OrientedBox
+from pointgrasp.results import FrameResult, ObjectResult, OrientedBox, RejectedCluster
 
 __all__ = ["ObjectCloud", "PartSegmenter", "Pipeline", "handle_grasp"]
 
@@ -345,6 +345,7 @@ class Pipeline:
         )
         t = lap("crop", t)
         objects: list[ObjectResult] = []
+        rejected: list[RejectedCluster] = []
         if len(above) >= cfg.cluster.min_points:
             # np.take: a third of the time of fancy indexing on (N, 3) rows.
             above_pts = np.take(pts, above, axis=0)
@@ -369,10 +370,10 @@ class Pipeline:
                 eps_m=eps_m,
             )
             t = lap("recover", t)
-            objects = self._objects(clouds, plane, depth.shape, scale)
+            objects, rejected = self._objects(clouds, plane, depth.shape, scale)
             t = lap("objects", t)
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return FrameResult(frame, plane, objects, timings, timestamp_s)
+        return FrameResult(frame, plane, objects, timings, timestamp_s, rejected)
 
     # ---- full-resolution recovery ---------------------------------------------
 
@@ -427,19 +428,22 @@ class Pipeline:
         plane: F64,
         shape: tuple[int, ...],
         scale: CameraScale,
-    ) -> list[ObjectResult]:
+    ) -> tuple[list[ObjectResult], list[RejectedCluster]]:
         cfg = self.config
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
             masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
-        results = []
+        results: list[ObjectResult] = []
+        rejected: list[RejectedCluster] = []
         grasp_options = self._grasp_options(scale)
         for (obj, opix), mask in zip(clouds, masks):
             r = self._analyse(obj, opix, plane, shape, mask, grasp_options, scale)
-            if r is not None:
+            if isinstance(r, RejectedCluster):
+                rejected.append(r)
+            else:
                 r.id = len(results)
                 results.append(r)
-        return results
+        return results, rejected
 
     def _analyse(
         self,
@@ -450,14 +454,16 @@ class Pipeline:
         part_mask: npt.NDArray[np.integer] | None,
         grasp_options: dict[str, float | int],
         scale: CameraScale,
-    ) -> ObjectResult | None:
+    ) -> ObjectResult | RejectedCluster:
         cfg = self.config
         truncated = self._truncated(obj, opix, shape, scale.min_range_m)
         # Footprint, size and height checks, primitive fits and the grasp: Rust
-        # (pg_core::grasp); None when the cluster is not an object.
+        # (pg_core::grasp); {"rejected": why} when the cluster is not an object.
         m = g.grasp_object(obj, plane, **grasp_options)
-        if m is None:
-            return None
+        if "rejected" in m:
+            return RejectedCluster(
+                m["rejected"], obj.mean(axis=0, dtype=np.float64), len(obj), truncated
+            )
         box = OrientedBox(m["box"]["center"], m["box"]["extent"], m["box"]["rotation"])
         centroid = m["centroid"]
         parts = None

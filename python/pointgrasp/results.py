@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["FrameResult", "ObjectResult", "OrientedBox"]
+__all__ = ["FrameResult", "ObjectResult", "OrientedBox", "RejectedCluster"]
 
 Vec3 = npt.NDArray[np.float64]
 
@@ -97,6 +97,30 @@ class ObjectResult:
 
 
 @dataclass
+class RejectedCluster:
+    """A cluster above the table that is not reported as an object, and why: so that
+    an object missing from ``objects`` is explained, not silently gone."""
+
+    #: "degenerate" (no footprint area), "too_small" (footprint thinner than
+    #: ``cluster.min_object_extent_m``), "too_large" (longer than
+    #: ``cluster.max_object_extent_m``) or "too_flat" (no taller than the depth noise).
+    reason: str
+    centroid: Vec3
+    n_points: int
+    #: Cut by the image border or the minimum depth (a tall object seen from close
+    #: by may show only its front face: "too_small" with ``truncated``).
+    truncated: bool
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "reason": self.reason,
+            "centroid": _vec(self.centroid),
+            "n_points": int(self.n_points),
+            "truncated": bool(self.truncated),
+        }
+
+
+@dataclass
 class FrameResult:
     """Everything PointGrasp found in one frame."""
 
@@ -105,12 +129,14 @@ class FrameResult:
     objects: list[ObjectResult]
     timings_ms: dict[str, float]
     timestamp_s: float | None = None
+    rejected: list[RejectedCluster] = field(default_factory=list)
 
     def to_json(self, *, timings: bool = True) -> dict[str, Any]:
         out: dict[str, Any] = {
             "frame": self.frame,
             "plane": _vec(self.plane, 7) if self.plane is not None else None,
             "objects": [o.to_json() for o in self.objects],
+            "rejected": [r.to_json() for r in self.rejected],
         }
         # Timings differ run to run; deterministic output (tests) leaves them out.
         out["timings_ms"] = {k: _r(v, 3) for k, v in self.timings_ms.items()} if timings else {}
@@ -146,4 +172,10 @@ class FrameResult:
                 )
             )
         plane = np.array(data["plane"]) if data["plane"] is not None else None
-        return FrameResult(data["frame"], plane, objs, dict(data.get("timings_ms", {})))
+        rejected = [
+            RejectedCluster(r["reason"], np.array(r["centroid"]), r["n_points"], r["truncated"])
+            for r in data.get("rejected", [])
+        ]
+        return FrameResult(
+            data["frame"], plane, objs, dict(data.get("timings_ms", {})), rejected=rejected
+        )

@@ -153,6 +153,17 @@ pub enum NotAnObject {
     TooFlat,
 }
 
+impl NotAnObject {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Degenerate => "degenerate",
+            Self::TooLarge => "too_large",
+            Self::TooSmall => "too_small",
+            Self::TooFlat => "too_flat",
+        }
+    }
+}
+
 fn unit(v: Vector3<f64>) -> Vector3<f64> {
     let n = v.norm();
     if n > 1e-12 {

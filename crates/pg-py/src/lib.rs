@@ -1030,11 +1030,12 @@ fn recover_objects<'py>(
 }
 
 /// One simple-geometry object, measured and gripped (see `pg_core::grasp`).
-/// Keyword options left as None take the core's defaults. Returns None when
-/// the cluster is not an object (degenerate, too small or large, flat), else
-/// a dict: `shape` ("sphere" | "cylinder" | "box" | "irregular"), `centroid`,
-/// `lateral`, `box` (`center`, `extent`, `rotation`), `center`, `axis`,
-/// `width`, `grasp_points` (2, 3), `confidence`.
+/// Keyword options left as None take the core's defaults. Returns a dict:
+/// `{"rejected": why}` when the cluster is not an object (`why`: "degenerate",
+/// "too_small", "too_large" or "too_flat"), else `shape` ("sphere" |
+/// "cylinder" | "box" | "irregular"), `centroid`, `lateral`, `box` (`center`,
+/// `extent`, `rotation`), `center`, `axis`, `width`, `grasp_points` (2, 3),
+/// `confidence`.
 #[pyfunction]
 #[pyo3(signature = (points, plane, *, max_fit_points=None, outlier_neighbours=None, outlier_std_ratio=None, min_kept_points=None, footprint_trim=None, min_extent_m=None, max_extent_m=None, min_height_m=None, noise_sigmas=None, sigma_per_m2=None, seed=None, iterations=None, threshold=None, min_inlier_fraction=None, simpler_shape_tolerance=None, irregular_rms_m=None, elongation_ratio=None, irregular_elongation_ratio=None))]
 #[allow(clippy::too_many_arguments)]
@@ -1060,7 +1061,7 @@ fn grasp_object<'py>(
     #[pyo3(from_py_with = opt_float_arg)] irregular_rms_m: Option<f64>,
     #[pyo3(from_py_with = opt_float_arg)] elongation_ratio: Option<f64>,
     #[pyo3(from_py_with = opt_float_arg)] irregular_elongation_ratio: Option<f64>,
-) -> PyResult<Option<Bound<'py, pyo3::types::PyDict>>> {
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
     use pg_core::grasp::GraspOptions;
     use pyo3::types::PyDict;
     let p = arrays::points(points, "points")?;
@@ -1097,10 +1098,14 @@ fn grasp_object<'py>(
         irregular_elongation_ratio: irregular_elongation_ratio
             .unwrap_or(d.irregular_elongation_ratio),
     };
-    let Ok(g) = run(py, || pg_core::grasp::grasp_object(pts, &plane, &opts))? else {
-        return Ok(None);
-    };
     let out = PyDict::new(py);
+    let g = match run(py, || pg_core::grasp::grasp_object(pts, &plane, &opts))? {
+        Ok(g) => g,
+        Err(why) => {
+            out.set_item("rejected", why.name())?;
+            return Ok(out);
+        }
+    };
     out.set_item("shape", g.shape.name())?;
     out.set_item("centroid", vec_out(py, g.centroid))?;
     out.set_item("lateral", vec_out(py, g.lateral))?;
@@ -1114,7 +1119,7 @@ fn grasp_object<'py>(
     out.set_item("width", g.width)?;
     out.set_item("grasp_points", rows_out(py, g.grasp_points.to_vec())?)?;
     out.set_item("confidence", g.confidence)?;
-    Ok(Some(out))
+    Ok(out)
 }
 
 fn vec_out(py: Python<'_>, v: [f64; 3]) -> Bound<'_, PyArray1<f64>> {
