@@ -266,3 +266,35 @@ def test_a_tall_box_seen_from_nearer_than_the_minimum_depth_is_reported_cut():
     assert result.objects == []
     (rejected,) = result.rejected
     assert rejected.reason == "too_small" and rejected.truncated
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_box_top_seen_at_a_grazing_angle_is_measured_whole(seed):
+    """From 15 degrees of elevation the coarse samples of a box's top lie farther apart
+    along the line of sight than DBSCAN's radius: the top fell into strips and the box
+    was measured from the front strip (1.3 cm of its 4 cm). The full-resolution
+    surface between the strips joins them."""
+    cam = Camera.look_at((0, 0, 0.04), 0.45, 15, -90 + 2 * seed - 3)
+    box = Shape("box", (0.0, 0.0), (0.06, 0.04, 0.08))
+    depth = d435_noise(render([box], cam, INTR), INTR, np.random.default_rng(seed))
+    (o,) = Pipeline().process(depth, INTR).objects
+    assert abs(o.width - 0.04) < 0.004, o.width
+
+
+@pytest.mark.parametrize("gap_m", [0.015, 0.025])
+@pytest.mark.parametrize("behind", [False, True])
+def test_objects_a_little_apart_stay_apart_at_grazing_angles(gap_m, behind):
+    """The join follows surfaces only: two cans a gap apart, seen low over the table,
+    side by side (the gap shows table pixels) or a short one in front of a tall one
+    (the gap is a depth jump in the image), stay two objects."""
+    cam = Camera.look_at((0, 0, 0.03), 0.45, 15)
+    off = 0.03 + gap_m / 2
+    cans = (
+        [Shape("upright", (0.0, -off), (0.03, 0.06)), Shape("upright", (0.0, off), (0.03, 0.12))]
+        if behind
+        else [Shape("upright", (-off, 0.0), (0.03, 0.1)), Shape("upright", (off, 0.0), (0.03, 0.1))]
+    )
+    result = Pipeline().process(render(cans, cam, INTR), INTR)
+    assert len(result.objects) == 2
+    for _shape, o, true in _match(result, cans, cam):
+        assert abs(o.width - true) < 2e-3

@@ -192,6 +192,7 @@ def recover_objects(
     sigma_per_m2: float = 0.0,
     max_height_m: float = 0.5,
     min_object_points: int = 1,
+    join_surfaces: bool = False,
 ) -> tuple[_F32, _U32, _U32, _I32]: ...
 
 # ---- sampling (issue 6: PointNet++ indices) ------------------------------------

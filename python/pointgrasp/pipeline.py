@@ -417,6 +417,10 @@ class Pipeline:
             sigma_per_m2=scale.sigma_per_m2,
             max_height_m=cfg.prism.max_height_m,
             min_object_points=scale.min_object_points,
+            # A surface seen at a grazing angle falls into strips at the coarse
+            # spacing; its full-resolution pixels join them (not after voxel
+            # down-sampling: the coarse points are then off the pixel grid).
+            join_surfaces=cfg.coarse.voxel_m == 0,
         )
         return [(pts[a:b], pix[a:b]) for a, b in zip(offsets[:-1], offsets[1:])]
 

@@ -21,8 +21,17 @@
 //! [`crate::depth::depth_to_points`] does for the whole image, so a
 //! recovered point is bit-identical to the full-frame point of its pixel.
 //!
-//! Complexity: O(C + sum of the objects' box areas), C the coarse points;
-//! memory O(coarse image + output).
+//! With `join_surfaces`, clusters are first joined along surfaces that the
+//! coarse grid samples too sparsely for DBSCAN ([`RecoverOptions::join_surfaces`]):
+//! two coarse samples next to each other in the coarse image are connected
+//! when every full-resolution pixel between them has a point in the height
+//! band and each step from one to the next is shorter than `radius_m`. Clusters
+//! connected directly or through a chain of noise samples become one (the
+//! smallest label), and the chain's noise samples join it.
+//!
+//! Complexity: O(C + sum of the objects' box areas), C the coarse points,
+//! plus O(B * coarse_stride) for the join's B neighbouring pairs not in one
+//! cluster; memory O(coarse image + output).
 
 use crate::depth::{DepthImage, DepthOptions, Intrinsics};
 use crate::select::NearIndex;
@@ -49,6 +58,16 @@ pub struct RecoverOptions {
     /// Objects with fewer recovered points are dropped (and so are clusters
     /// whose coarse size times `coarse_stride^2` is below it).
     pub min_object_points: usize,
+    /// Join clusters along surfaces first (module doc). A surface seen at a
+    /// grazing angle (a box top from 15-20 degrees of elevation) has its
+    /// coarse samples farther apart along the line of sight than DBSCAN's
+    /// radius: it falls into strips, or samples too sparse to be core, and the
+    /// object would be measured from the strip nearest the camera. An
+    /// occlusion edge or a gap between two objects breaks the chain (a step
+    /// longer than the radius, or a pixel on the table), so distinct objects
+    /// stay apart. Needs the coarse points on the pixel grid of
+    /// `coarse_stride` (not voxel centroids).
+    pub join_surfaces: bool,
 }
 
 /// The recovered objects, concatenated: object `k` is
@@ -83,6 +102,161 @@ impl RecoverOptions {
         }
         Ok(())
     }
+}
+
+/// Full-resolution back-projection with the recovery's validity and height
+/// band: the point of a pixel, exactly as [`crate::depth::depth_to_points`]
+/// makes it, if it has depth in range and lies in the band above the table.
+struct FullRes<'a> {
+    depth: DepthImage<'a>,
+    width: usize,
+    scale: f32,
+    min_z: f32,
+    max_z: f32,
+    x_of_u: Vec<f32>,
+    y_of_v: Vec<f32>,
+    normal: [f64; 3],
+    offset: f64,
+    opts: &'a RecoverOptions,
+}
+
+impl FullRes<'_> {
+    #[inline(always)]
+    fn point(&self, u: usize, v: usize) -> Option<Point3> {
+        let pix = v * self.width + u;
+        let z = match self.depth {
+            DepthImage::U16(d) => f32::from(d[pix]) / self.scale,
+            DepthImage::F32(d) => d[pix],
+        };
+        if !((z > 0.0) & (z >= self.min_z) & (z < self.max_z)) {
+            return None; // no data (NaN fails every comparison)
+        }
+        let p = [self.x_of_u[u] * z, self.y_of_v[v] * z, z];
+        let height = f64::from(p[0]) * self.normal[0]
+            + f64::from(p[1]) * self.normal[1]
+            + f64::from(p[2]) * self.normal[2]
+            + self.offset;
+        let zf = f64::from(z);
+        let o = self.opts;
+        let floor = o
+            .min_height_m
+            .max(o.noise_sigmas * o.sigma_per_m2 * zf * zf);
+        (height >= floor && height <= o.max_height_m).then_some(p)
+    }
+
+    /// Whether the surface runs on from pixel `a` to pixel `b` (the same row
+    /// or column): every `step`-th pixel from one to the other has a point,
+    /// each closer than `radius2` (squared) to the one before.
+    fn continuous(&self, a: (usize, usize), b: (usize, usize), step: usize, radius2: f32) -> bool {
+        let ((ua, va), (ub, vb)) = (a, b);
+        let n = (ub - ua + vb - va) / step; // one of the two differences is 0
+        let mut before: Option<Point3> = None;
+        for k in 0..=n {
+            let (u, v) = if k == n {
+                (ub, vb)
+            } else if va == vb {
+                (ua + k * step, va)
+            } else {
+                (ua, va + k * step)
+            };
+            let Some(p) = self.point(u, v) else {
+                return false;
+            };
+            if let Some(q) = before {
+                let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+                if dx * dx + dy * dy + dz * dz >= radius2 {
+                    return false;
+                }
+            }
+            before = Some(p);
+        }
+        true
+    }
+}
+
+/// The labels after joining clusters along surfaces ([`RecoverOptions::join_surfaces`]).
+///
+/// Nodes are the clusters (their labels) and then the noise samples; two
+/// neighbouring samples of different nodes that [`FullRes::continuous`]
+/// connects are united, the smaller node the root, so every component's
+/// root is its smallest label when it holds a cluster.
+fn join_along_surfaces(
+    full: &FullRes<'_>,
+    coarse_pixels: &[u32],
+    labels: &[i32],
+    n_labels: usize,
+    coarse_at: &[u32],
+    (hc, wc): (usize, usize),
+) -> Vec<i32> {
+    let opts = full.opts;
+    let (s, step) = (
+        opts.coarse_stride as usize,
+        opts.depth.stride.max(1) as usize,
+    );
+    let radius2 = (opts.radius_m * opts.radius_m) as f32;
+    let mut next_noise = n_labels as u32;
+    let node: Vec<u32> = labels
+        .iter()
+        .map(|&l| {
+            if l >= 0 {
+                l as u32
+            } else {
+                next_noise += 1;
+                next_noise - 1
+            }
+        })
+        .collect();
+    let mut parent: Vec<u32> = (0..next_noise).collect();
+    fn find(parent: &mut [u32], mut c: u32) -> u32 {
+        while parent[c as usize] != c {
+            let up = parent[parent[c as usize] as usize];
+            parent[c as usize] = up; // path halving
+            c = up;
+        }
+        c
+    }
+    let w = full.width;
+    let at = |pix: u32| (pix as usize % w, pix as usize / w);
+    for cv in 0..hc {
+        for cu in 0..wc {
+            let i = coarse_at[cv * wc + cu];
+            if i == NONE {
+                continue;
+            }
+            let a = at(coarse_pixels[i as usize]);
+            // The next sample along the row, then down the column.
+            for (nv, nu) in [(cv, cu + 1), (cv + 1, cu)] {
+                if nv >= hc || nu >= wc {
+                    continue;
+                }
+                let j = coarse_at[nv * wc + nu];
+                if j == NONE {
+                    continue;
+                }
+                let (ri, rj) = (
+                    find(&mut parent, node[i as usize]),
+                    find(&mut parent, node[j as usize]),
+                );
+                let b = at(coarse_pixels[j as usize]);
+                // Samples exactly one coarse step apart on a row or a column.
+                let neighbours = (b.1 == a.1 && b.0 == a.0 + s) || (b.0 == a.0 && b.1 == a.1 + s);
+                if ri == rj || !neighbours || !full.continuous(a, b, step, radius2) {
+                    continue;
+                }
+                parent[ri.max(rj) as usize] = ri.min(rj);
+            }
+        }
+    }
+    node.iter()
+        .map(|&n| {
+            let root = find(&mut parent, n);
+            if (root as usize) < n_labels {
+                root as i32
+            } else {
+                -1
+            }
+        })
+        .collect()
 }
 
 /// Recover each coarse cluster's full-resolution points.
@@ -157,34 +331,42 @@ pub fn recover_objects(
     // Coarse sample index per coarse cell (later samples overwrite earlier).
     let (hc, wc) = (h.div_ceil(s), w.div_ceil(s));
     let mut coarse_at = vec![NONE; hc * wc];
-    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_labels];
-    for (i, (&pix, &label)) in coarse_pixels.iter().zip(labels).enumerate() {
+    for (i, &pix) in coarse_pixels.iter().enumerate() {
         let (u, v) = (pix as usize % w, pix as usize / w);
         coarse_at[(v / s) * wc + u / s] = i as u32;
+    }
+
+    let depth_opts = &opts.depth;
+    let full = FullRes {
+        depth,
+        width: w,
+        scale: depth_opts.depth_scale as f32,
+        min_z: crate::linalg::f32_at_least(depth_opts.min_depth_m),
+        max_z: crate::linalg::f32_at_least(depth_opts.max_depth_m),
+        // The same f32 ray slopes as `depth_to_points`, for the same points.
+        x_of_u: (0..w)
+            .map(|u| ((u as f64 - intr.cx) / intr.fx) as f32)
+            .collect(),
+        y_of_v: (0..h)
+            .map(|v| ((v as f64 - intr.cy) / intr.fy) as f32)
+            .collect(),
+        normal,
+        offset,
+        opts,
+    };
+    let joined;
+    let labels = if opts.join_surfaces {
+        joined = join_along_surfaces(&full, coarse_pixels, labels, n_labels, &coarse_at, (hc, wc));
+        &joined[..]
+    } else {
+        labels
+    };
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_labels];
+    for (i, &label) in labels.iter().enumerate() {
         if label >= 0 {
             members[label as usize].push(i as u32);
         }
     }
-
-    let depth_opts = &opts.depth;
-    let scale = depth_opts.depth_scale as f32;
-    let (min_z, max_z) = (
-        crate::linalg::f32_at_least(depth_opts.min_depth_m),
-        crate::linalg::f32_at_least(depth_opts.max_depth_m),
-    );
-    let z_at = |i: usize| -> f32 {
-        match depth {
-            DepthImage::U16(d) => f32::from(d[i]) / scale,
-            DepthImage::F32(d) => d[i],
-        }
-    };
-    // The same f32 ray slopes as `depth_to_points`, for the same points.
-    let x_of_u: Vec<f32> = (0..w)
-        .map(|u| ((u as f64 - intr.cx) / intr.fx) as f32)
-        .collect();
-    let y_of_v: Vec<f32> = (0..h)
-        .map(|v| ((v as f64 - intr.cy) / intr.fy) as f32)
-        .collect();
     let radius2 = (opts.radius_m * opts.radius_m) as f32;
     let border = depth_opts.border_px as usize;
     let step = depth_opts.stride.max(1) as usize;
@@ -222,22 +404,9 @@ pub fn recover_objects(
             let nv = ((v + s / 2) / s).min(hc - 1);
             for u in (u0.next_multiple_of(step)..=u1).step_by(step) {
                 let pix = v * w + u;
-                let z = z_at(pix);
-                if !((z > 0.0) & (z >= min_z) & (z < max_z)) {
-                    continue; // no data (NaN fails every comparison)
-                }
-                let p = [x_of_u[u] * z, y_of_v[v] * z, z];
-                let height = f64::from(p[0]) * normal[0]
-                    + f64::from(p[1]) * normal[1]
-                    + f64::from(p[2]) * normal[2]
-                    + offset;
-                let zf = f64::from(z);
-                let floor = opts
-                    .min_height_m
-                    .max(opts.noise_sigmas * opts.sigma_per_m2 * zf * zf);
-                if !(height >= floor && height <= opts.max_height_m) {
+                let Some(p) = full.point(u, v) else {
                     continue;
-                }
+                };
                 let nu = ((u + s / 2) / s).min(wc - 1);
                 let nearest = coarse_at[nv * wc + nu];
                 let sure = nearest != NONE && labels[nearest as usize] == label as i32 && {
@@ -285,6 +454,7 @@ mod tests {
             // a coarse sample is (2, 1) pixels away.
             radius_m: 0.025,
             min_object_points: 4,
+            join_surfaces: false,
         }
     }
 
@@ -364,6 +534,76 @@ mod tests {
             let k = full.pixels.iter().position(|&q| q == pix).unwrap();
             assert_eq!(*p, full.points[k]);
         }
+    }
+
+    /// A ramp rising 8 mm a row (a surface seen at a grazing angle), on the
+    /// block's pixels, optionally with a 30 mm step down at row 15; coarse
+    /// labels `split(row)` per coarse sample of the block.
+    fn ramp(step_at_15: bool, split: impl Fn(usize) -> i32) -> (Vec<u16>, Vec<i32>, Intrinsics) {
+        let (mut d, i, _) = scene();
+        for v in 10..20 {
+            for u in 12..22 {
+                let jump = if step_at_15 && v >= 15 { 30 } else { 0 };
+                d[v * 40 + u] = (850 + 8 * (v - 10) + jump) as u16;
+            }
+        }
+        let (c, _) = coarse(&d, &i, 3);
+        let labels = c
+            .pixels
+            .iter()
+            .zip(&c.points)
+            .map(|(&pix, p)| {
+                if p[2] < 0.97 {
+                    split(pix as usize / 40)
+                } else {
+                    -1
+                }
+            })
+            .collect();
+        (d, labels, i)
+    }
+
+    fn recover_ramp(d: &[u16], labels: &[i32], i: &Intrinsics, join: bool) -> RecoveredObjects {
+        let (c, _) = coarse(d, i, 3);
+        let mut o = opts(3);
+        o.join_surfaces = join;
+        o.radius_m = 0.02; // coarse rows 24 mm apart on the ramp, full-res rows 8 mm
+        recover_objects(
+            DepthImage::U16(d),
+            i,
+            [0.0, 0.0, -1.0, 1.0],
+            &c.points,
+            &c.pixels,
+            labels,
+            &o,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn join_surfaces_joins_strips_of_one_surface_and_only_them() {
+        // DBSCAN's strips: coarse rows 12 and 15 in one cluster, 18 in another.
+        let (d, labels, i) = ramp(false, |v| if v < 16 { 0 } else { 1 });
+        let apart = recover_ramp(&d, &labels, &i, false);
+        assert_eq!(apart.labels, vec![0, 1]);
+        let joined = recover_ramp(&d, &labels, &i, true);
+        assert_eq!(joined.labels, vec![0]);
+        assert_eq!(joined.points.len(), apart.points.len());
+        // A noise row between two clusters is part of the chain, and joins.
+        let (d, labels, i) = ramp(false, |v| match v {
+            v if v < 14 => 0,
+            v if v < 17 => -1,
+            _ => 1,
+        });
+        let joined = recover_ramp(&d, &labels, &i, true);
+        assert_eq!(joined.labels, vec![0]);
+        assert!(joined.points.len() > recover_ramp(&d, &labels, &i, false).points.len());
+        // A 30 mm jump between the rows is an edge, not a surface.
+        let (d, labels, i) = ramp(true, |v| if v < 15 { 0 } else { 1 });
+        assert_eq!(recover_ramp(&d, &labels, &i, true).labels, vec![0, 1]);
+        // Noise alone stays noise.
+        let (d, labels, i) = ramp(false, |_| -1);
+        assert!(recover_ramp(&d, &labels, &i, true).labels.is_empty());
     }
 
     #[test]

@@ -957,9 +957,11 @@ type Recovered<'py> = (
 /// Each coarse cluster's full-resolution points (see `pg_core::recover`).
 /// Returns `(points (N, 3) float32, pixels (N,) uint32, offsets (K + 1,)
 /// uint32, labels (K,) int32)`: object k is `points[offsets[k]:offsets[k+1]]`,
-/// recovered from coarse cluster `labels[k]`.
+/// recovered from coarse cluster `labels[k]`. With `join_surfaces`, clusters
+/// that one surface runs between at full resolution are joined first (coarse
+/// points on the `coarse_stride` pixel grid only).
 #[pyfunction]
-#[pyo3(signature = (depth, fx, fy, cx, cy, plane, coarse_points, coarse_pixels, labels, *, coarse_stride, radius_m, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1, min_height_m=0.0, noise_sigmas=0.0, sigma_per_m2=0.0, max_height_m=0.5, min_object_points=1))]
+#[pyo3(signature = (depth, fx, fy, cx, cy, plane, coarse_points, coarse_pixels, labels, *, coarse_stride, radius_m, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1, min_height_m=0.0, noise_sigmas=0.0, sigma_per_m2=0.0, max_height_m=0.5, min_object_points=1, join_surfaces=false))]
 #[allow(clippy::too_many_arguments)]
 fn recover_objects<'py>(
     py: Python<'py>,
@@ -984,6 +986,7 @@ fn recover_objects<'py>(
     #[pyo3(from_py_with = float_arg)] sigma_per_m2: f64,
     #[pyo3(from_py_with = float_arg)] max_height_m: f64,
     #[pyo3(from_py_with = int_arg)] min_object_points: i128,
+    join_surfaces: bool,
 ) -> PyResult<Recovered<'py>> {
     let (buf, width, height) = depth_buffer(py, depth)?;
     let image = buf.image()?;
@@ -1017,6 +1020,7 @@ fn recover_objects<'py>(
         max_height_m,
         radius_m,
         min_object_points: count(min_object_points, "min_object_points")?,
+        join_surfaces,
     };
     let out = run(py, || {
         pg_core::recover::recover_objects(image, &intr, plane, pts, pixels, labels, &opts)
