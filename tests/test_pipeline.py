@@ -253,6 +253,15 @@ def test_a_45_cm_dowel_is_an_object_and_a_cluster_past_the_length_limit_is_rejec
     world = cam.world_from_camera[:3, :3] @ rejected.centroid + cam.world_from_camera[:3, 3]
     assert math.hypot(world[0], world[1]) < 0.02  # it names where the dowel is
     assert result.to_json()["rejected"][0]["reason"] == "too_large"
+    # Cut by the image border, a long footprint may be furniture going on out of
+    # view: past cluster.max_truncated_extent_m (35 cm) it is rejected too.
+    cam = Camera.look_at((0, 0, 0.02), 0.4, 55)
+    off_centre = Pipeline().process(
+        render([Shape("lying", (0.2, 0.0), (0.015, 0.45))], cam, INTR), INTR
+    )
+    assert off_centre.objects == []
+    (cut,) = off_centre.rejected
+    assert cut.reason == "too_large" and cut.truncated
 
 
 def test_a_tall_box_seen_from_nearer_than_the_minimum_depth_is_reported_cut():

@@ -104,6 +104,10 @@ class ClusterConfig:
     #: the intent's ``max_aperture_m``). Rejected clusters are listed in the
     #: frame's ``rejected``.
     max_object_extent_m: float = 0.6
+    #: A footprint cut by the image border may go on out of view (a shelf, the
+    #: far side of a tray standing on edge): longer than this, it is rejected
+    #: as too_large unless it is seen whole.
+    max_truncated_extent_m: float = 0.35
 
 
 @dataclass

@@ -469,6 +469,9 @@ class Pipeline:
                 m["rejected"], obj.mean(axis=0, dtype=np.float64), len(obj), truncated
             )
         box = OrientedBox(m["box"]["center"], m["box"]["extent"], m["box"]["rotation"])
+        if truncated and float(np.max(box.extent[:2])) > cfg.cluster.max_truncated_extent_m:
+            # Cut by the border and long: most likely furniture going on out of view.
+            return RejectedCluster("too_large", obj.mean(axis=0, dtype=np.float64), len(obj), True)
         centroid = m["centroid"]
         parts = None
         if part_mask is not None and len(part_mask) == len(obj):

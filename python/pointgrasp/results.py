@@ -103,7 +103,8 @@ class RejectedCluster:
 
     #: "degenerate" (no footprint area), "too_small" (footprint thinner than
     #: ``cluster.min_object_extent_m``), "too_large" (longer than
-    #: ``cluster.max_object_extent_m``) or "too_flat" (no taller than the depth noise).
+    #: ``cluster.max_object_extent_m``, or ``cluster.max_truncated_extent_m`` when
+    #: cut by the image border) or "too_flat" (no taller than the depth noise).
     reason: str
     centroid: Vec3
     n_points: int
