@@ -387,6 +387,22 @@ def test_a_failing_reconnect_is_reported_once_per_kind_and_outage(sim: PtySimula
             assert wait_until(lambda: glove.connected, 2.0), f"outage {outage}"
 
 
+def test_a_reconnect_that_keeps_failing_is_reminded_of_now_and_then(
+    sim: PtySimulator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pointgrasp.glove.driver as driver
+
+    monkeypatch.setattr(driver, "RECONNECT_REMINDER_S", 0.4)
+    with connect(sim, reconnect_period_s=0.05) as glove:
+        sim.unplug()
+        assert wait_until(lambda: not glove.connected, 1.0)
+        time.sleep(1.0)  # about 20 failed reopens, 2-3 reminder periods
+        failures = [e for e in glove.pop_events() if e.kind is EventKind.RECONNECT_FAILED]
+        assert 2 <= len(failures) <= 4, [e.message for e in failures]
+        sim.replug()
+        assert wait_until(lambda: glove.connected, 2.0)
+
+
 def test_glove_that_reboots_on_replug_is_reported(tmp_path: Path) -> None:
     config = SimConfig(reboot_on_replug=True)
     with PtySimulator(config=config, link_path=tmp_path / "glove") as sim:

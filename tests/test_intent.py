@@ -449,8 +449,8 @@ def test_an_object_replaced_within_the_gate_gets_a_dwell_of_its_own(
 ) -> None:
     """A 3 cm object is the target; near the end of the dwell it is gone and a 9 cm one
     sits 4 cm away, inside the association gate, so the track carries on. The target is
-    dropped when the track's widths stop agreeing, and the grasp comes a whole dwell
-    after they agree again, at the new width."""
+    dropped once the track's median width is the new object's, and the grasp comes a
+    whole dwell after that, at the new width."""
     det = IntentDetector()
     table = np.array([0.0, -1.0, 0.0, 0.10])
     events: list[IntentEvent] = []
@@ -464,14 +464,51 @@ def test_an_object_replaced_within_the_gate_gets_a_dwell_of_its_own(
         events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
     cfg = IntentConfig()
     (lost,) = of(events, "target_lost")
-    assert lost.reason == "width_changed" and swap_s <= lost.t < swap_s + 2 / 30
+    # The median of the last 5 widths is the new one's from the third frame of it on.
+    assert lost.reason == "width_changed" and swap_s <= lost.t < swap_s + 3 / 30
     (grasp,) = of(events, "grasp")
     assert grasp.width == pytest.approx(0.09), grasp.to_json()
-    # Widths agree once the median's window holds only the new object's.
-    agree_s = swap_s + (cfg.width_median_frames - 1) / 30
-    assert grasp.t >= agree_s + cfg.dwell_s - 1e-9
-    (reacquired,) = [e for e in of(events, "target") if e.t > lost.t]
-    assert reacquired.track == grasp.track and grasp.t - reacquired.t >= cfg.dwell_s
+    (reacquired,) = [e for e in of(events, "target") if e.t >= lost.t]
+    assert reacquired.track == grasp.track and grasp.t - reacquired.t >= cfg.dwell_s - 1e-9
+
+
+@pytest.mark.parametrize("outlier_prob", [0.05, 0.1])
+def test_a_stray_width_now_and_then_does_not_restart_the_dwell(outlier_prob: float) -> None:
+    """A 2.5 cm object whose width reads 5 cm in one frame now and then (a fragment, the
+    other side of a box): one object, so one dwell and a grasp at its own width."""
+    rng = np.random.default_rng(3)
+    det = IntentDetector()
+    table = np.array([0.0, -1.0, 0.0, 0.10])
+    events: list[IntentEvent] = []
+    for k in range(int(6.0 * 30)):
+        t = k / 30
+        width = 0.05 if rng.random() < outlier_prob else 0.025 + rng.normal(0.0, 0.001)
+        o = cylinder_detection((0.0, 0.0, 0.25), width)
+        events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
+    assert of(events, "target_lost") == []
+    (grasp,) = of(events, "grasp")
+    assert grasp.width == pytest.approx(0.025, abs=0.003)
+    assert grasp.t < IntentConfig().dwell_s + 1.0
+
+
+def test_widths_that_flicker_after_a_release_do_not_rearm_the_detector() -> None:
+    """After a release the hand is still at the object; fingers opening in view can make
+    its width flicker. The object is still in the zone, so the detector stays disarmed
+    (one approach, one grasp)."""
+    det = IntentDetector()
+    table = np.array([0.0, -1.0, 0.0, 0.10])
+    events: list[IntentEvent] = []
+    released: float | None = None
+    for k in range(14 * 30):
+        t = k / 30
+        flicker = released is not None and released < t < released + 0.8
+        width = (0.03 if k % 2 else 0.08) if flicker else 0.03
+        o = cylinder_detection((0.0, 0.0, 0.25), width)
+        events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
+        if released is None and of(events, "grasp") and t > 4.0:
+            events += det.request_release(t)
+            released = t
+    assert released is not None and len(of(events, "grasp")) == 1
 
 
 # --------------------------------------------------------------------------- release

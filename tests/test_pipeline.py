@@ -277,17 +277,40 @@ def test_a_tall_box_seen_from_nearer_than_the_minimum_depth_is_reported_cut():
     assert rejected.reason == "too_small" and rejected.truncated
 
 
+@pytest.mark.parametrize("depth_stride,tolerance_m", [(1, 0.004), (2, 0.006)])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_box_top_seen_at_a_grazing_angle_is_measured_whole(seed):
+def test_a_box_top_seen_at_a_grazing_angle_is_measured_whole(seed, depth_stride, tolerance_m):
     """From 15 degrees of elevation the coarse samples of a box's top lie farther apart
     along the line of sight than DBSCAN's radius: the top fell into strips and the box
     was measured from the front strip (1.3 cm of its 4 cm). The full-resolution
-    surface between the strips joins them."""
+    surface between the strips joins them (at half resolution too, less exactly)."""
     cam = Camera.look_at((0, 0, 0.04), 0.45, 15, -90 + 2 * seed - 3)
     box = Shape("box", (0.0, 0.0), (0.06, 0.04, 0.08))
     depth = d435_noise(render([box], cam, INTR), INTR, np.random.default_rng(seed))
-    (o,) = Pipeline().process(depth, INTR).objects
-    assert abs(o.width - 0.04) < 0.004, o.width
+    cfg = PipelineConfig()
+    cfg.depth.stride = depth_stride
+    (o,) = Pipeline(cfg).process(depth, INTR).objects
+    assert abs(o.width - 0.04) < tolerance_m, o.width
+
+
+@pytest.mark.parametrize("elevation_deg", [12, 15])
+@pytest.mark.parametrize("gap_m", [0.008, 0.01])
+def test_a_short_can_just_in_front_of_a_tall_one_stays_apart(elevation_deg, gap_m):
+    """Seen low over the table, the top of a short can and the side of a tall can just
+    behind it are one step apart in the image, a step shorter than DBSCAN's radius: the
+    surface join must see an edge there (one long step beside the top's short ones),
+    not a surface, or the two merge and the grasp lands in the gap."""
+    cam = Camera.look_at((0, 0, 0.03), 0.45, elevation_deg)
+    off = 0.03 + gap_m / 2
+    cans = [
+        Shape("upright", (0.0, -off), (0.03, 0.03)),
+        Shape("upright", (0.0, off), (0.03, 0.12)),
+    ]
+    depth = d435_noise(render(cans, cam, INTR), INTR, np.random.default_rng(1))
+    result = Pipeline().process(depth, INTR)
+    assert sorted(o.shape for o in result.objects) == ["cylinder", "cylinder"]
+    for _shape, o, true in _match(result, cans, cam):
+        assert abs(o.width - true) < 2e-3
 
 
 @pytest.mark.parametrize("gap_m", [0.015, 0.025])

@@ -13,8 +13,9 @@ What
     2. picks as *target* the confirmed track whose grasp centre is closest to the
        palm ray (orthogonal distance R), in front of the hand, within reach and
        within a lateral tolerance, with enter/exit hysteresis and a switch margin so
-       two near-equal objects do not make the target flicker; a target whose recent
-       widths stop agreeing (another object handed its track) is dropped;
+       two near-equal objects do not make the target flicker; a target whose median
+       width moves away from the one it was acquired with (another object handed its
+       track) is dropped;
     3. emits exactly one ``grasp`` (with flexion/extension motor targets and current
        limits from the grasp width) once the same target has held continuously for
        the dwell with fresh frames (no gap > ``max_frame_gap_s``) and was observed in
@@ -385,6 +386,8 @@ class IntentDetector:
         self._clear_since_s: float | None = None
         # Dwell bookkeeping for the current target.
         self._dwell_start_s: float | None = None
+        #: The target's median width when it was acquired.
+        self._dwell_width_m = 0.0
         self._window: deque[tuple[float, bool]] = deque()
         self._window_observed = 0
         self._rest_heights: deque[float] = deque(maxlen=_REST_HEIGHT_SAMPLES)
@@ -702,13 +705,8 @@ class IntentDetector:
         return _Zone(along, lateral)
 
     def _graspable(self, tr: Track) -> bool:
-        # The glove cannot close around something wider than its full aperture; and a
-        # track whose recent widths disagree may have been handed another object.
-        return (
-            tr.hits >= self.config.min_track_hits
-            and tr.width_m <= self.config.max_aperture_m
-            and _widths_agree(tr)
-        )
+        # The glove cannot close around something wider than its full aperture.
+        return tr.hits >= self.config.min_track_hits and tr.width_m <= self.config.max_aperture_m
 
     def _in_zone(self, z: _Zone, *, keep: bool) -> bool:
         cfg = self.config
@@ -752,12 +750,21 @@ class IntentDetector:
                 events.append(self._event(t, frame, "target_lost", cur, reason="left_zone"))
                 self._clear_target()
                 cur = None
-            elif not _widths_agree(cur):
+            elif _width_changed(cur.width_m, self._dwell_width_m):
                 # Another object took the target's place inside the association gate
                 # (one picked up, another beside it): the dwell so far was on the old
-                # one. The track is a candidate again once its widths agree, and then
-                # needs a whole dwell of its own.
-                events.append(self._event(t, frame, "target_lost", cur, reason="width_changed"))
+                # one, which the median width (robust to a stray frame) no longer
+                # describes. Acquired again below, the track needs a whole dwell.
+                events.append(
+                    self._event(
+                        t,
+                        frame,
+                        "target_lost",
+                        cur,
+                        reason="width_changed",
+                        detail={"width_m": cur.width_m, "dwell_width_m": self._dwell_width_m},
+                    )
+                )
                 self._clear_target()
                 cur = None
         if cur is not None:
@@ -790,6 +797,7 @@ class IntentDetector:
         self._target = tr
         self._state = IntentState.TRACKING_TARGET
         self._dwell_start_s = t
+        self._dwell_width_m = tr.width_m
         self._window.clear()
         self._window_observed = 0
         self._rest_heights.clear()
@@ -834,6 +842,7 @@ class IntentDetector:
             or fraction < cfg.min_observed_fraction
             or not self._in_zone(zone, keep=False)  # grasp inside the zone, not its margin
             or not self._graspable(tr)
+            or not _widths_agree(tr)
         ):
             return []
         return [self._grasp(t, frame, tr, zone, held_s, fraction)]
@@ -1045,6 +1054,14 @@ class IntentDetector:
 #: a 3 cm object replaced by a 9 cm one at the same place does not.
 WIDTH_AGREEMENT_M = 0.015
 WIDTH_AGREEMENT_FRACTION = 0.5
+
+
+def _width_changed(width_m: float, reference_m: float) -> bool:
+    """Whether a target's median width has moved from the one it was acquired with by
+    more than two readings of one object may differ (``_widths_agree``'s tolerance)."""
+    return abs(width_m - reference_m) > max(
+        WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * min(width_m, reference_m)
+    )
 
 
 def _widths_agree(tr: Track) -> bool:

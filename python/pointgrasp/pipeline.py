@@ -9,8 +9,12 @@ Stages (the paper's Sec. II-C, with the changes documented in
 3. support plane by seeded RANSAC, constrained by gravity when given
 4. convex hull of the plane inliers, extruded along the normal (prism crop)
 5. DBSCAN objects on the coarse cloud; each object's full-resolution points
-   are recovered from the depth image (``geometry.recover_objects``)
-6. per object (``geometry.grasp_object``): optional outlier removal, the
+   are recovered from the depth image (``geometry.recover_objects``), after
+   joining clusters that one surface runs between at full resolution (a
+   grazing box top falls into strips at the coarse spacing; pixel-grid coarse
+   clouds only, not with ``coarse.voxel_m > 0``)
+6. per object (``geometry.grasp_object``; a cluster that is not an object is
+   listed in ``FrameResult.rejected`` with the reason): optional outlier removal, the
    trimmed plane-aligned footprint, primitive fitting (sphere, upright/lying
    cylinder, box) chosen by residual, grasp from the fitted shape; the
    footprint's trimmed extent for irregular shapes

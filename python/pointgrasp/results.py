@@ -98,8 +98,9 @@ class ObjectResult:
 
 @dataclass
 class RejectedCluster:
-    """A cluster above the table that is not reported as an object, and why: so that
-    an object missing from ``objects`` is explained, not silently gone."""
+    """A cluster above the table that reached the shape stage but is not reported as an
+    object, and why (fragments below ``cluster.min_object_points`` are dropped before
+    that stage and not listed)."""
 
     #: "degenerate" (no footprint area), "too_small" (footprint thinner than
     #: ``cluster.min_object_extent_m``), "too_large" (longer than

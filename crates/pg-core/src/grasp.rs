@@ -79,7 +79,7 @@ impl Default for GraspOptions {
             min_kept_points: 100,
             footprint_trim: 0.004,
             min_extent_m: 0.007,
-            max_extent_m: 0.35,
+            max_extent_m: 0.6,
             min_height_m: 0.0025,
             noise_sigmas: 4.0,
             sigma_per_m2: 0.08 / (450.0 * 0.05),
@@ -568,7 +568,7 @@ mod tests {
             matches!(r, Err(NotAnObject::Degenerate | NotAnObject::TooSmall)),
             "{r:?}"
         );
-        let big: Vec<Point3> = sphere_front(0.2);
+        let big: Vec<Point3> = sphere_front(0.35);
         let r = grasp_object(&big, &PLANE, &GraspOptions::default()).unwrap();
         assert_eq!(r, Err(NotAnObject::TooLarge));
     }

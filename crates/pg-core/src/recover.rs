@@ -146,10 +146,20 @@ impl FullRes<'_> {
 
     /// Whether the surface runs on from pixel `a` to pixel `b` (the same row
     /// or column): every `step`-th pixel from one to the other has a point,
-    /// each closer than `radius2` (squared) to the one before.
+    /// each closer than `radius2` (squared) to the one before, and none more
+    /// than [`JUMP_RATIO`] times as long as the shortest. A surface seen at a
+    /// grazing angle recedes in even steps; an occlusion edge between two
+    /// objects is one long step beside short ones, even when it is shorter
+    /// than the radius (the top of a can 1 cm in front of another: steps of
+    /// 1.0, 10.1 and 4.1 mm). Paths of more than [`MAX_JOIN_STEPS`] steps are
+    /// not followed.
     fn continuous(&self, a: (usize, usize), b: (usize, usize), step: usize, radius2: f32) -> bool {
         let ((ua, va), (ub, vb)) = (a, b);
         let n = (ub - ua + vb - va) / step; // one of the two differences is 0
+        if n == 0 || n > MAX_JOIN_STEPS {
+            return false;
+        }
+        let mut steps2 = [0f32; MAX_JOIN_STEPS];
         let mut before: Option<Point3> = None;
         for k in 0..=n {
             let (u, v) = if k == n {
@@ -164,15 +174,32 @@ impl FullRes<'_> {
             };
             if let Some(q) = before {
                 let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-                if dx * dx + dy * dy + dz * dz >= radius2 {
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 >= radius2 {
                     return false;
                 }
+                steps2[k - 1] = d2;
             }
             before = Some(p);
         }
-        true
+        let steps2 = &steps2[..n];
+        let shortest2 = steps2.iter().copied().fold(f32::INFINITY, f32::min);
+        let longest2 = steps2.iter().copied().fold(0.0, f32::max);
+        longest2 <= JUMP_RATIO * JUMP_RATIO * shortest2
     }
 }
+
+/// A step of a joined path may be at most this many times as long as its
+/// shortest ([`FullRes::continuous`]). Depth noise varies the steps of a
+/// grazing surface (4 mm apart at 0.45 m and 15 degrees) by well under
+/// this; an occlusion edge is one step many times the pixel pitch. Where the
+/// steps are as short as the pixel pitch (a surface facing the camera) noise
+/// can break a path, but there DBSCAN needs no join.
+const JUMP_RATIO: f32 = 2.0;
+
+/// Longest path [`FullRes::continuous`] follows, in `step`s (a coarse
+/// stride of up to 16 full-resolution pixels).
+const MAX_JOIN_STEPS: usize = 16;
 
 /// The labels after joining clusters along surfaces ([`RecoverOptions::join_surfaces`]).
 ///
@@ -564,10 +591,22 @@ mod tests {
     }
 
     fn recover_ramp(d: &[u16], labels: &[i32], i: &Intrinsics, join: bool) -> RecoveredObjects {
+        // Full-resolution rows 12 mm apart on the ramp (8 mm deeper, 9 mm
+        // lower), coarse rows 36 mm.
+        recover_ramp_within(d, labels, i, join, 0.02)
+    }
+
+    fn recover_ramp_within(
+        d: &[u16],
+        labels: &[i32],
+        i: &Intrinsics,
+        join: bool,
+        radius_m: f64,
+    ) -> RecoveredObjects {
         let (c, _) = coarse(d, i, 3);
         let mut o = opts(3);
         o.join_surfaces = join;
-        o.radius_m = 0.02; // coarse rows 24 mm apart on the ramp, full-res rows 8 mm
+        o.radius_m = radius_m;
         recover_objects(
             DepthImage::U16(d),
             i,
@@ -598,9 +637,15 @@ mod tests {
         let joined = recover_ramp(&d, &labels, &i, true);
         assert_eq!(joined.labels, vec![0]);
         assert!(joined.points.len() > recover_ramp(&d, &labels, &i, false).points.len());
-        // A 30 mm jump between the rows is an edge, not a surface.
+        // A 30 mm jump between the rows is an edge, not a surface: longer than
+        // the radius, and, with a radius that spans it (39 mm), one step more
+        // than twice as long as the 12 mm ones beside it.
         let (d, labels, i) = ramp(true, |v| if v < 15 { 0 } else { 1 });
         assert_eq!(recover_ramp(&d, &labels, &i, true).labels, vec![0, 1]);
+        let wide = |d: &[u16], labels: &[i32]| recover_ramp_within(d, labels, &i, true, 0.045);
+        assert_eq!(wide(&d, &labels).labels, vec![0, 1]);
+        let (even, labels, _) = ramp(false, |v| if v < 15 { 0 } else { 1 });
+        assert_eq!(wide(&even, &labels).labels, vec![0]);
         // Noise alone stays noise.
         let (d, labels, i) = ramp(false, |_| -1);
         assert!(recover_ramp(&d, &labels, &i, true).labels.is_empty());

@@ -122,6 +122,10 @@ class GloveConfigError(GloveError):
     """Driver settings that cannot work with this port or this glove."""
 
 
+#: While a reconnect keeps failing for the same reason, it is reported again this often.
+RECONNECT_REMINDER_S = 60.0
+
+
 class EventKind(enum.Enum):
     CONNECTED = "connected"
     DISCONNECTED = "disconnected"
@@ -276,9 +280,9 @@ class Glove:
         self._connected_s = 0.0
         self._last_glove_seq: int | None = None
         self._next_reconnect_s = 0.0
-        # Which failures of this outage were reported ("open", "handshake"): once each,
-        # not every reconnect_period_s.
-        self._reconnect_failures_reported: set[str] = set()
+        # Per way a reconnect fails this outage ("open", "handshake"): the message last
+        # reported and when (monotonic s).
+        self._reconnect_failures_reported: dict[str, tuple[str, float]] = {}
         self._frames_received = 0
         self._bad_frames = 0
         self._missed_frames = 0
@@ -658,9 +662,12 @@ class Glove:
 
     def _report_reconnect_failure(self, stage: str, message: str) -> None:
         # A port that stays away, or a device that opens but never says HELLO, fails
-        # every attempt: the first of each is news, the rest would flood the log.
-        if stage not in self._reconnect_failures_reported:
-            self._reconnect_failures_reported.add(stage)
+        # every attempt: a new reason is news, the same one again every 250 ms would
+        # flood the log, so it is repeated only as a reminder while the outage lasts.
+        now = time.monotonic()
+        last = self._reconnect_failures_reported.get(stage)
+        if last is None or last[0] != message or now - last[1] >= RECONNECT_REMINDER_S:
+            self._reconnect_failures_reported[stage] = (message, now)
             self._emit(EventKind.RECONNECT_FAILED, message)
 
     def _try_reconnect(self) -> None:
