@@ -87,6 +87,32 @@ def test_pipeline_switches_the_mug_to_handle_mode(segmenter, mug_frame):
         mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
     )
     assert any(o.mode == "handle" for o in res.objects), [o.mode for o in res.objects]
+    n = res.plane[:3] / np.linalg.norm(res.plane[:3])
+    for o in res.objects:
+        # docs/results.md: the grasp axis is parallel to the table, in handle mode too.
+        assert abs(float(o.axis @ n)) < 1e-6, (o.mode, o.axis)
+
+
+def test_handle_grasp_points_are_level_on_a_handle_that_rises_across():
+    """Handle points whose height rises steeply across the handle (a mug's loop seen
+    from one side): the paper's point and its mirror, snapped to the nearest handle
+    point, are centimetres apart in height. The grasp stays parallel to the table, at
+    the handle's centroid height."""
+    from pointgrasp.pipeline import handle_grasp
+
+    rng = np.random.default_rng(0)
+    table = np.array([0.0, 0.0, -1.0, 0.5])  # camera 0.5 m above, looking down +z
+    k = 2000
+    x = rng.uniform(-0.007, 0.007, k)  # across the handle
+    y = rng.uniform(-0.02, 0.02, k)  # along it
+    height = 0.05 + 1.5 * x + rng.normal(0, 0.0003, k)
+    pts = np.stack([x, y, 0.5 - height], axis=1).astype(np.float32)
+    out = handle_grasp(pts, np.ones(k, dtype=bool), table, eps_m=0.01, min_points=5)
+    assert out is not None
+    gp, centroid, width, _ = out
+    n = table[:3]
+    assert 0.0 < width <= 0.0145
+    assert np.allclose((gp - centroid) @ n, 0.0, atol=1e-9)  # both at the centroid's height
 
 
 def test_batched_equals_one_by_one(segmenter, mug_frame):

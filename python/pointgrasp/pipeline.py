@@ -181,8 +181,13 @@ def handle_grasp(
     """The paper's handle rule: DBSCAN-denoised handle points → PCA → the
     point whose vector from the handle centroid makes the smallest angle with
     the minor axis (taken parallel to the table), and its mirror about the
-    centroid, snapped to the nearest handle point. Returns (grasp_points (2,3),
-    handle_centroid, width, handle_point_count) or None without a usable handle.
+    centroid, snapped to the nearest handle point. Both are then moved along
+    the table normal to the centroid's height, so the grasp runs parallel to the
+    table like every other: the snapped points may lie at different heights on a
+    handle (a mug's loop), which tilted the axis (|axis . n| 0.47 at the 90th
+    percentile on the YCB handle objects) and measured part of the handle's
+    height as its width. Returns (grasp_points (2,3), handle_centroid, width,
+    handle_point_count) or None without a usable handle.
     """
     hp = np.ascontiguousarray(points[handle_mask])
     if len(hp) < max(min_points, 4):
@@ -211,7 +216,9 @@ def handle_grasp(
     p0 = hp[int(np.argmax(cos))].astype(np.float64)
     mirror = 2 * centroid - p0
     p1 = hp[int(np.argmin(np.linalg.norm(hp - mirror, axis=1)))].astype(np.float64)
-    return np.stack([p0, p1]), centroid, float(np.linalg.norm(p1 - p0)), len(hp)
+    points = np.stack([p0, p1])
+    points -= np.outer((points - centroid) @ n, n)  # to the centroid's height
+    return points, centroid, float(np.linalg.norm(points[1] - points[0])), len(hp)
 
 
 class Pipeline:
