@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -470,6 +470,29 @@ def test_an_object_replaced_within_the_gate_gets_a_dwell_of_its_own(
     assert grasp.width == pytest.approx(0.09), grasp.to_json()
     (reacquired,) = [e for e in of(events, "target") if e.t >= lost.t]
     assert reacquired.track == grasp.track and grasp.t - reacquired.t >= cfg.dwell_s - 1e-9
+
+
+def test_an_object_cut_by_the_border_that_replaces_the_target_is_not_gripped_at_the_old_width() -> (
+    None
+):
+    """The 3 cm target is replaced, inside the gate, by a 9 cm object cut by the image
+    border (its width a lower bound, 8 cm). The old object's whole views must not keep
+    setting the width: a lower bound past them proves them stale."""
+    det = IntentDetector()
+    table = np.array([0.0, -1.0, 0.0, 0.10])
+    events: list[IntentEvent] = []
+    for k in range(int(8.0 * 30)):
+        t = k / 30
+        if t < 2.5:
+            o = cylinder_detection((0.0, 0.0, 0.25), 0.03)
+        else:
+            o = replace(cylinder_detection((0.04, 0.0, 0.25), 0.08), truncated=True)
+        events += det.update(FrameResult(f"{k:06d}", table.copy(), [o], {}), t)
+    (lost,) = of(events, "target_lost")
+    assert lost.reason == "width_changed"
+    (grasp,) = of(events, "grasp")
+    assert grasp.width == pytest.approx(0.08), grasp.to_json()
+    assert grasp.t - lost.t >= IntentConfig().dwell_s - 1e-9
 
 
 @pytest.mark.parametrize("outlier_prob", [0.05, 0.1])

@@ -645,9 +645,17 @@ class IntentDetector:
         return tr
 
     def _push_width(self, tr: Track, o: ObjectResult) -> None:
-        tr._widths.append(float(o.width))
+        w = float(o.width)
+        tr._widths.append(w)
         if not o.truncated:
-            tr._widths_whole.append(float(o.width))
+            tr._widths_whole.append(w)
+        elif tr._widths_whole:
+            # A truncated width is a lower bound: one well past the whole views' median
+            # proves them stale (another object took the track's place, cut by the
+            # border), so they must not keep setting the width.
+            whole = statistics.median(tr._widths_whole)
+            if w > whole + max(WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * whole):
+                tr._widths_whole.clear()
         # A truncated object (cut by the image border) under-reports its width; prefer
         # the recent whole views when there are any.
         src = tr._widths_whole if tr._widths_whole else tr._widths
