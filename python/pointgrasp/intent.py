@@ -654,7 +654,7 @@ class IntentDetector:
             # proves them stale (another object took the track's place, cut by the
             # border), so they must not keep setting the width.
             whole = statistics.median(tr._widths_whole)
-            if w > whole + max(WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * whole):
+            if w > whole + _width_tolerance(whole):
                 tr._widths_whole.clear()
         # A truncated object (cut by the image border) under-reports its width; prefer
         # the recent whole views when there are any.
@@ -1064,12 +1064,15 @@ WIDTH_AGREEMENT_M = 0.015
 WIDTH_AGREEMENT_FRACTION = 0.5
 
 
+def _width_tolerance(width_m: float) -> float:
+    """How far apart two readings of one object ``width_m`` wide may be."""
+    return max(WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * width_m)
+
+
 def _width_changed(width_m: float, reference_m: float) -> bool:
     """Whether a target's median width has moved from the one it was acquired with by
-    more than two readings of one object may differ (``_widths_agree``'s tolerance)."""
-    return abs(width_m - reference_m) > max(
-        WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * min(width_m, reference_m)
-    )
+    more than two readings of one object may differ."""
+    return abs(width_m - reference_m) > _width_tolerance(min(width_m, reference_m))
 
 
 def _widths_agree(tr: Track) -> bool:
@@ -1081,7 +1084,7 @@ def _widths_agree(tr: Track) -> bool:
     if not src:
         return False
     spread = max(src) - min(src)
-    return spread <= max(WIDTH_AGREEMENT_M, WIDTH_AGREEMENT_FRACTION * tr.width_m)
+    return spread <= _width_tolerance(tr.width_m)
 
 
 def _norm(v: Vec3) -> float:

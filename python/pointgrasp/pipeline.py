@@ -475,14 +475,16 @@ class Pipeline:
         # Footprint, size and height checks, primitive fits and the grasp: Rust
         # (pg_core::grasp); {"rejected": why} when the cluster is not an object.
         m = g.grasp_object(obj, plane, **grasp_options)
-        if "rejected" in m:
-            return RejectedCluster(
-                m["rejected"], obj.mean(axis=0, dtype=np.float64), len(obj), truncated
-            )
+        # Cut by the border and long: most likely furniture going on out of view.
+        long_cut = (
+            "box" in m
+            and truncated
+            and float(np.max(m["box"]["extent"][:2])) > cfg.cluster.max_truncated_extent_m
+        )
+        if "rejected" in m or long_cut:
+            why = m.get("rejected", "too_large")
+            return RejectedCluster(why, obj.mean(axis=0, dtype=np.float64), len(obj), truncated)
         box = OrientedBox(m["box"]["center"], m["box"]["extent"], m["box"]["rotation"])
-        if truncated and float(np.max(box.extent[:2])) > cfg.cluster.max_truncated_extent_m:
-            # Cut by the border and long: most likely furniture going on out of view.
-            return RejectedCluster("too_large", obj.mean(axis=0, dtype=np.float64), len(obj), True)
         centroid = m["centroid"]
         parts = None
         if part_mask is not None and len(part_mask) == len(obj):

@@ -501,20 +501,12 @@ impl CellGrid {
         let mut parent: Vec<u32> = (0..cells as u32).collect();
         // A cell's occupied forward (then all) neighbours.
         let mut near = [0u32; NEAR_SLOTS];
-        fn find(parent: &mut [u32], mut c: u32) -> u32 {
-            while parent[c as usize] != c {
-                let up = parent[parent[c as usize] as usize];
-                parent[c as usize] = up; // path halving
-                c = up;
-            }
-            c
-        }
         for c in 0..cells as u32 {
             if !has_core[c as usize] {
                 continue;
             }
             // The root of c, kept up to date: only this loop links it.
-            let mut rc = find(&mut parent, c);
+            let mut rc = find_root(&mut parent, c);
             let count = self.neighbours_into(c, true, &mut near);
             for &nb in &near[..count] {
                 // Most neighbours already hang straight off c's root (the
@@ -523,7 +515,7 @@ impl CellGrid {
                 if !has_core[nb as usize] || parent[nb as usize] == rc {
                     continue;
                 }
-                let rn = find(&mut parent, nb);
+                let rn = find_root(&mut parent, nb);
                 if rc == rn {
                     continue;
                 }
@@ -553,7 +545,7 @@ impl CellGrid {
         let mut next_label = 0i32;
         for i in 0..n {
             if core[position[i] as usize] {
-                let root = find(&mut parent, self.cell_of_point[i]) as usize;
+                let root = find_root(&mut parent, self.cell_of_point[i]) as usize;
                 if label_of_root[root] == NOISE {
                     label_of_root[root] = next_label;
                     next_label += 1;
@@ -575,7 +567,7 @@ impl CellGrid {
                 if !has_core[c as usize] {
                     continue;
                 }
-                let label = label_of_root[find(&mut parent, c) as usize];
+                let label = label_of_root[find_root(&mut parent, c) as usize];
                 if label < best
                     && !far(core_box[c as usize].point_gap2(p))
                     && core_in(c).any(|j| Self::d2(p, &self.sorted[j]) < eps2)
@@ -592,6 +584,17 @@ impl CellGrid {
             n_clusters: next_label as usize,
         }
     }
+}
+
+/// The root of `c` in the union-find forest `parent` (a root is its own
+/// parent), halving the path on the way up.
+pub(crate) fn find_root(parent: &mut [u32], mut c: u32) -> u32 {
+    while parent[c as usize] != c {
+        let up = parent[parent[c as usize] as usize];
+        parent[c as usize] = up;
+        c = up;
+    }
+    c
 }
 
 /// Relative margin of the box pruning: a box gap counts as "at least eps"

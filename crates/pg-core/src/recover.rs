@@ -33,6 +33,7 @@
 //! plus O(B * coarse_stride) for the join's B neighbouring pairs not in one
 //! cluster; memory O(coarse image + output).
 
+use crate::cluster::find_root;
 use crate::depth::{DepthImage, DepthOptions, Intrinsics};
 use crate::select::NearIndex;
 use crate::{PgError, Point3, Result};
@@ -234,14 +235,6 @@ fn join_along_surfaces(
         })
         .collect();
     let mut parent: Vec<u32> = (0..next_noise).collect();
-    fn find(parent: &mut [u32], mut c: u32) -> u32 {
-        while parent[c as usize] != c {
-            let up = parent[parent[c as usize] as usize];
-            parent[c as usize] = up; // path halving
-            c = up;
-        }
-        c
-    }
     let w = full.width;
     let at = |pix: u32| (pix as usize % w, pix as usize / w);
     for cv in 0..hc {
@@ -261,8 +254,8 @@ fn join_along_surfaces(
                     continue;
                 }
                 let (ri, rj) = (
-                    find(&mut parent, node[i as usize]),
-                    find(&mut parent, node[j as usize]),
+                    find_root(&mut parent, node[i as usize]),
+                    find_root(&mut parent, node[j as usize]),
                 );
                 let b = at(coarse_pixels[j as usize]);
                 // Samples exactly one coarse step apart on a row or a column.
@@ -276,7 +269,7 @@ fn join_along_surfaces(
     }
     node.iter()
         .map(|&n| {
-            let root = find(&mut parent, n);
+            let root = find_root(&mut parent, n);
             if (root as usize) < n_labels {
                 root as i32
             } else {
