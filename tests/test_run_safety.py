@@ -7,13 +7,14 @@ CLI checks its dwell and reach before it touches the glove."""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import threading
 import time
 from collections.abc import Iterator
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -235,3 +236,102 @@ def test_frames_with_broken_stamps_are_skipped_and_still_count() -> None:
     )
     assert stats.frames == 5 and pipeline.n == 0
     assert [e["reason"] for e in stats.events] == ["bad_timestamp"] * 5
+
+
+class ScriptedKeys:
+    """Stands in for the terminal: ``script[i]`` is the key of the i-th poll."""
+
+    script: ClassVar[dict[int, str]] = {}
+    polls = 0
+
+    def __init__(self) -> None:
+        ScriptedKeys.polls = 0
+
+    def poll(self) -> str | None:
+        i, ScriptedKeys.polls = ScriptedKeys.polls, ScriptedKeys.polls + 1
+        return ScriptedKeys.script.get(i)
+
+    def close(self) -> None:
+        pass
+
+
+def _good_then_broken_stamps(good: int, broken: int) -> Iterator[Any]:
+    """``good`` frames at 30 fps (enough for a grasp), then stamps that are NaN."""
+    for k in range(good + broken):
+        time.sleep(0.002)
+        yield _frame(k, k / 30.0 if k < good else float("nan"))
+
+
+@pytest.mark.parametrize("key", ["r", "s"])
+def test_release_and_stop_keys_act_on_frames_with_broken_stamps(
+    armed_glove, monkeypatch, key: str
+) -> None:
+    """A camera whose stamps go bad while the hand is closed: the release key (and
+    STOP) must still reach the glove, or only Ctrl-C could open the hand."""
+    sim, glove = armed_glove
+    monkeypatch.setattr(run, "_Keys", ScriptedKeys)
+    monkeypatch.setattr(ScriptedKeys, "script", {160: key})  # a NaN-stamped frame
+    stats = run.run_loop(
+        _good_then_broken_stamps(150, 150),
+        glove,
+        pipeline=OneObjectPipeline(),
+        intent=IntentDetector(),
+    )
+    assert [g["sent"] for g in _of(stats, "grasp")] == [True]
+    if key == "r":
+        assert [r["sent"] for r in _of(stats, "release")] == [True]
+        glove.wait_for_status(lambda s: s.state.name in ("OPENING", "ARMED_IDLE"), 2.0)
+        assert sim.glove.state.name in ("OPENING", "ARMED_IDLE")
+    else:
+        assert [s["sent"] for s in _of(stats, "stop")] == [True]
+        glove.wait_for_status(lambda s: s.state.name == "STOPPED", 2.0)
+        assert sim.glove.state.name == "STOPPED"
+
+
+def test_an_interrupted_grasp_is_still_logged(armed_glove, tmp_path) -> None:
+    """Ctrl-C while a GRASP waits for its ACK: the closure may have happened, so the
+    log has its grasp line (``sent`` unknown) before the interrupt goes on."""
+    _, glove = armed_glove
+    real = glove.grasp
+
+    def interrupted(*args: Any) -> Any:
+        real(*args)
+        raise KeyboardInterrupt
+
+    glove.grasp = interrupted  # type: ignore[method-assign]
+    log = tmp_path / "events.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        run.run_loop(
+            frames(5.0), glove, pipeline=OneObjectPipeline(), intent=IntentDetector(), log_path=log
+        )
+    grasps = [e for e in map(json.loads, log.read_text().splitlines()) if e["event"] == "grasp"]
+    assert len(grasps) == 1 and grasps[0]["sent"] is None
+    assert "interrupted" in grasps[0]["error"]
+
+
+def test_a_viewer_that_cannot_start_leaves_the_log_and_keys_untouched(
+    monkeypatch, tmp_path
+) -> None:
+    made: list[str] = []
+
+    class Keys(ScriptedKeys):
+        def __init__(self) -> None:
+            made.append("keys")
+
+    def no_viewer(path: Any) -> Any:
+        raise SystemExit("--rerun needs the viz extra")
+
+    monkeypatch.setattr(run, "_Keys", Keys)
+    monkeypatch.setattr(run, "_Rerun", no_viewer)
+    log = tmp_path / "events.jsonl"
+    log.write_text("an earlier run\n")
+    with pytest.raises(SystemExit):
+        run.run_loop(
+            frames(1.0),
+            None,
+            pipeline=OneObjectPipeline(),
+            intent=IntentDetector(),
+            log_path=log,
+            rerun_path=tmp_path / "x.rrd",
+        )
+    assert made == [] and log.read_text() == "an earlier run\n"

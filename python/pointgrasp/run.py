@@ -6,13 +6,16 @@ RealSense, a recording or a dataset folder (:mod:`pointgrasp.sources`), runs
 :class:`~pointgrasp.intent.IntentDetector`, and sends GRASP / RELEASE to the glove
 (:class:`~pointgrasp.glove.driver.Glove`). Every decision and glove fault is one line
 of the event log (JSONL); exactly one ``"event": "grasp"`` line is written per
-closure command sent. The glove always ends in STOP (context manager), also on
-Ctrl-C and on errors.
+closure command sent (``"sent": null`` when an interrupt came while the GRASP was on
+its way: the hand may have closed). The glove always ends in STOP (context manager),
+also on Ctrl-C and on errors.
 
 Safety rules enforced here (the intent detector enforces the rest):
 - a GRASP is only sent while the glove reports an armed state and no fault;
 - a glove fault or disconnect during a hold is logged, never "fixed" by re-sending;
-- keys (when stdin is a terminal): ``r`` release, ``s`` STOP (latched), ``q`` quit.
+- keys (when stdin is a terminal): ``r`` release, ``s`` STOP (latched), ``q`` quit; they,
+  a RELEASE still owed and the glove's faults are handled on every frame, also on one
+  skipped for a broken timestamp.
 
 Latency: the GRASP frame is written in the same iteration that processes the frame
 completing the dwell; ``latency_ms`` in the grasp line is from that frame's arrival to
@@ -123,15 +126,92 @@ def run_loop(
     from pointgrasp.glove.protocol import ARMED_STATES, Fault
 
     stats = LoopStats()
+    # The viewer first: if it cannot start, no log has been truncated and the terminal
+    # is not left in cbreak mode.
+    viz = _Rerun(rerun_path) if rerun_path else None
     log = _EventLog(log_path, stats, echo)
     keys = _Keys()
-    viz = _Rerun(rerun_path) if rerun_path else None
     last_t: float | None = None
     # A RELEASE that did not reach the glove is sent again every frame until one
     # does: the detector has moved on, the hand must not stay closed.
     release_pending = False
     # Since the link came back, until the glove is seen armed or needing a human.
     relinked = False
+
+    def retry_release(t: float, stem: str) -> None:
+        nonlocal release_pending
+        if release_pending and not _hand_may_be_closed(glove):
+            release_pending = False  # open, opening, or unpowered: nothing to undo
+        if release_pending:
+            retry = _send(glove, "release")
+            if retry["sent"]:
+                release_pending = False
+                log.write(
+                    {
+                        "t": t,
+                        "frame": stem,
+                        "event": "release",
+                        "track": None,
+                        "centroid": None,
+                        "reason": "retry",
+                        **retry,
+                    }
+                )
+
+    def glove_housekeeping(t: float, stem: str) -> None:
+        """The glove's events into the log, then the detector and the glove brought
+        back in line (faults, reconnects)."""
+        nonlocal relinked
+        if glove is None:
+            return
+        for gev in glove.pop_events():
+            fault = gev.kind.value in (
+                "fault_raised",
+                "disconnected",
+                "reconnect_failed",
+                "stop_failed",
+                "status_stale",
+            )
+            if fault:
+                stats.faults += 1
+            else:  # every other kind: connected, reconnected, a reboot, a HELLO, ...
+                relinked = relinked or gev.kind.value in ("reconnected", "glove_rebooted")
+            log.write(
+                {
+                    "t": t,
+                    "frame": stem,
+                    "event": "fault" if fault else "glove",
+                    "track": None,
+                    "centroid": None,
+                    "kind": gev.kind.value,
+                    "message": gev.message,
+                }
+            )
+        relinked = _reconcile(glove, intent, log, t, stem, relinked, stats)
+
+    def handle_key(t: float, stem: str) -> bool:
+        """Act on a key pressed since the last frame; True for ``q`` (stop the loop)."""
+        nonlocal release_pending
+        key = keys.poll()
+        if key == "r":
+            for ev in intent.request_release(t):
+                line = ev.to_json()
+                if ev.event == "release":
+                    release_pending = _release(glove, line, stats)
+                log.write(line)
+        elif key == "s" and glove is not None:
+            log.write(
+                {
+                    "t": t,
+                    "frame": stem,
+                    "event": "stop",
+                    "track": None,
+                    "centroid": None,
+                    **_send(glove, "stop"),
+                }
+            )
+        return key == "q"
+
     try:
         for frame in source:
             arrived = time.perf_counter()
@@ -150,10 +230,17 @@ def run_loop(
                         "reason": "bad_timestamp",
                     }
                 )
-                # Still a frame for --max-frames and the keys, or a source whose stamps
-                # are all broken could only be stopped with Ctrl-C.
+                # Still a frame for --max-frames, and the keys, a release still owed
+                # and the glove's faults are handled as on any frame: a source whose
+                # stamps are all broken must not keep the hand closed. Their events
+                # carry the last good stamp (the detector's clock).
                 stats.frames += 1
-                if keys.poll() == "q" or (max_frames is not None and stats.frames >= max_frames):
+                t_last = last_t if last_t is not None else time.monotonic()
+                retry_release(t_last, frame.stem)
+                glove_housekeeping(t_last, frame.stem)
+                if handle_key(t_last, frame.stem) or (
+                    max_frames is not None and stats.frames >= max_frames
+                ):
                     break
                 continue
             # Frames that did not come for too long: let the detector see the gap first.
@@ -171,28 +258,20 @@ def run_loop(
                 timestamp_s=t,
             )
             events = intent.update(result, t, getattr(frame, "gravity", None))
-            if release_pending and not _hand_may_be_closed(glove):
-                release_pending = False  # open, opening, or unpowered: nothing to undo
-            if release_pending:
-                retry = _send(glove, "release")
-                if retry["sent"]:
-                    release_pending = False
-                    log.write(
-                        {
-                            "t": t,
-                            "frame": frame.stem,
-                            "event": "release",
-                            "track": None,
-                            "centroid": None,
-                            "reason": "retry",
-                            **retry,
-                        }
-                    )
+            retry_release(t, frame.stem)
             for ev in events:
                 line = ev.to_json()
                 follow_up: list[Any] = []
                 if ev.event == "grasp":
-                    line.update(_send_grasp(glove, ev, arrived_mono, ARMED_STATES, Fault))
+                    try:
+                        outcome = _send_grasp(glove, ev, arrived_mono, ARMED_STATES, Fault)
+                    except BaseException as e:
+                        # Interrupted (Ctrl-C) with the GRASP possibly on the wire: the
+                        # log still shows the closure that may have happened.
+                        line.update({"sent": None, "error": f"interrupted: {e!r}"})
+                        log.write(line)
+                        raise
+                    line.update(outcome)
                     if line["sent"]:
                         stats.grasps += 1
                         if "latency_ms" in line:
@@ -205,42 +284,7 @@ def run_loop(
                 log.write(line)
                 for fev in follow_up:
                     log.write(fev.to_json())
-            if glove is not None:
-                for gev in glove.pop_events():
-                    if gev.kind.value in (
-                        "fault_raised",
-                        "disconnected",
-                        "reconnect_failed",
-                        "stop_failed",
-                        "status_stale",
-                    ):
-                        stats.faults += 1
-                        log.write(
-                            {
-                                "t": t,
-                                "frame": frame.stem,
-                                "event": "fault",
-                                "track": None,
-                                "centroid": None,
-                                "kind": gev.kind.value,
-                                "message": gev.message,
-                            }
-                        )
-                    else:  # every other kind: connected, reconnected, a reboot, a HELLO, ...
-                        relinked = relinked or gev.kind.value in ("reconnected", "glove_rebooted")
-                        log.write(
-                            {
-                                "t": t,
-                                "frame": frame.stem,
-                                "event": "glove",
-                                "track": None,
-                                "centroid": None,
-                                "kind": gev.kind.value,
-                                "message": gev.message,
-                            }
-                        )
-            if glove is not None:
-                relinked = _reconcile(glove, intent, log, t, frame.stem, relinked, stats)
+            glove_housekeeping(t, frame.stem)
             if on_result is not None:
                 on_result(frame, result, events)
             if viz is not None:
@@ -249,25 +293,7 @@ def run_loop(
             stats.frame_ms.append((time.perf_counter() - arrived) * 1e3)
             if status:
                 _status_line(stats, intent, glove)
-            key = keys.poll()
-            if key == "r":
-                for ev in intent.request_release(t):
-                    line = ev.to_json()
-                    if ev.event == "release":
-                        release_pending = _release(glove, line, stats)
-                    log.write(line)
-            elif key == "s" and glove is not None:
-                log.write(
-                    {
-                        "t": t,
-                        "frame": frame.stem,
-                        "event": "stop",
-                        "track": None,
-                        "centroid": None,
-                        **_send(glove, "stop"),
-                    }
-                )
-            elif key == "q":
+            if handle_key(t, frame.stem):
                 break
             if max_frames is not None and stats.frames >= max_frames:
                 break
