@@ -662,6 +662,35 @@ def test_no_release_while_the_hand_moves_near_the_table() -> None:
     assert len(of(run.hold(2.5), "release")) == 1  # and still again: released
 
 
+@pytest.mark.parametrize("as_unit", [False, True], ids=["m/s2", "unit"])
+def test_shaking_the_hand_on_the_table_is_not_still_whatever_the_gravity_units(
+    as_unit: bool,
+) -> None:
+    """A sideways shake of 2 m/s² at 2 Hz (about 1.3 cm, under the plane tolerances)
+    shows only in the accelerometer. Sources hand out a unit gravity vector, a raw
+    accelerometer m/s²: both must stop the release, and both must allow it once still."""
+    run = grasp_and_close(2)
+    on_table = run.pos.copy()
+    run.move(on_table + 0.12 * UP_W, 1.0)
+    run.move(on_table, 1.0)
+    scene_gravity = run.scene.gravity
+    phase = [0]
+
+    def shaken(R: npt.NDArray[np.float64], shake_mps2: float = 2.0) -> Vec3:
+        phase[0] += 1
+        lateral = shake_mps2 * math.sin(2 * math.pi * 2.0 * phase[0] * DT_S)
+        g = scene_gravity(R) + lateral * (R @ np.array([1.0, 0.0, 0.0]))
+        return g / np.linalg.norm(g) if as_unit else g
+
+    run.scene.gravity = shaken  # type: ignore[method-assign]
+    for k in range(round(5.0 * FPS)):
+        wobble = 0.013 * math.sin(2 * math.pi * 2.0 * k * DT_S)
+        pos = on_table + wobble * (run.R.T @ np.array([1.0, 0.0, 0.0]))
+        assert of(run.step(pos, run.R), "release") == [], f"released at step {k}"
+    run.scene.gravity = lambda R: shaken(R, 0.0)  # type: ignore[method-assign]
+    assert len(of(run.hold(2.5), "release")) == 1  # and still again: released
+
+
 def test_no_automatic_release_without_a_table_plane() -> None:
     run = grasp_and_close(2)
     on_table = run.pos.copy()
@@ -878,6 +907,9 @@ def test_object_wider_than_the_hand_is_never_a_target() -> None:
         {"min_reach_m": 0.4},
         {"gate_max_m": 0.01},
         {"switch_confirm_frames": 0},
+        # "Lifted" and "back on the table" at once: an object held still would drop.
+        {"lift_height_m": 0.03, "release_height_tolerance_m": 0.04},
+        {"lift_height_m": 0.02, "release_height_tolerance_m": 0.02},
     ],
 )
 def test_config_validation(kwargs: dict[str, object]) -> None:

@@ -91,6 +91,11 @@ class IntentState(str, Enum):
     HOLDING = "holding"
 
 
+#: Standard gravity (m/s²): the release gesture's accelerometer tolerance in m/s² is
+#: compared as a change of the gravity direction of about ``a / g`` radians.
+STANDARD_GRAVITY_MPS2 = 9.80665
+
+
 @dataclass(frozen=True)
 class IntentConfig:
     """Every tunable of :class:`IntentDetector`; units are in the names.
@@ -200,6 +205,13 @@ class IntentConfig:
             raise ValueError("IntentConfig.min_reach_m must be < reach_m")
         if self.gate_max_m < self.gate_m:
             raise ValueError("IntentConfig.gate_max_m must be >= gate_m")
+        if self.release_height_tolerance_m >= self.lift_height_m:
+            # Else a height in [lift, tolerance] is both "lifted" and "back on the
+            # table": an object held still in the air would be released.
+            raise ValueError(
+                "IntentConfig.release_height_tolerance_m must be < lift_height_m, got "
+                f"{self.release_height_tolerance_m} >= {self.lift_height_m}"
+            )
         for name in ("position_alpha", "min_observed_fraction"):
             v = float(getattr(self, name))
             if not (0.0 < v <= 1.0):
@@ -550,12 +562,20 @@ class IntentDetector:
     # ------------------------------------------------------------------ tracking
 
     def _gravity(self, gravity: npt.ArrayLike | None) -> Vec3 | None:
+        """The direction of ``gravity`` (a unit vector), or None.
+
+        Sources hand out a unit vector (:mod:`pointgrasp.sources`), a raw accelerometer
+        reads m/s²: only the direction is used, so both give the same decisions.
+        """
         if gravity is None:
             return None
         g = np.asarray(gravity, dtype=np.float64).ravel()
-        if g.shape != (3,) or not np.all(np.isfinite(g)) or float(np.linalg.norm(g)) < 1e-6:
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
             return None
-        return g
+        norm = float(np.linalg.norm(g))
+        if norm < 1e-6:
+            return None
+        return g / norm
 
     def _update_tracks(
         self, dets: list[ObjectResult], t: float, frame: str, dt: float, after_gap: bool
@@ -964,7 +984,10 @@ class IntentDetector:
             bad = (ns @ n < math.cos(cfg.release_still_angle_rad)) | (
                 np.abs(ds - d) > cfg.release_still_distance_m
             )
-            bad |= np.linalg.norm(gs - g_row, axis=1) > cfg.release_still_accel_mps2
+            # Unit gravity directions: a sideways acceleration a tilts the measured
+            # one by about a / g radians (the chord between two directions).
+            still_chord = cfg.release_still_accel_mps2 / STANDARD_GRAVITY_MPS2
+            bad |= np.linalg.norm(gs - g_row, axis=1) > still_chord
             hits = np.flatnonzero(bad)
             if hits.size:
                 for _ in range(int(hits[-1]) + 1):
