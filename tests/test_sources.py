@@ -8,8 +8,10 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,7 @@ from pointgrasp.sources import (
     RealSenseSource,
     RealSenseUnavailableError,
     SkippedFrame,
+    Source,
     SourceError,
     SourceFrame,
     UnsupportedModeError,
@@ -589,3 +592,59 @@ def test_live_camera_streams_848x480() -> None:
     if src.camera_from_imu is not None:  # a D435i
         g = frames[-1].gravity
         assert g is not None and abs(np.linalg.norm(g) - 1.0) < 1e-9
+
+
+class _FakeFrame:
+    def __init__(self, number: int) -> None:
+        self.number = number
+
+    def __bool__(self) -> bool:
+        return True
+
+    def get_frame_number(self) -> int:
+        return self.number
+
+    def get_timestamp(self) -> float:
+        return 1000.0 * self.number / 30
+
+
+class _DepthFrozenPipe:
+    """Depth frames 1 and 2, then the depth stream freezes at 2 while colour goes on:
+    the SDK's syncer pairs every new colour frame with the last depth frame."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def try_wait_for_frames(self, timeout_ms: int) -> tuple[bool, Any]:
+        self.calls += 1
+        time.sleep(1 / 60)
+        depth, color = _FakeFrame(min(self.calls, 2)), _FakeFrame(self.calls)
+        return True, SimpleNamespace(get_depth_frame=lambda: depth, get_color_frame=lambda: color)
+
+
+def test_a_depth_stream_that_freezes_while_colour_goes_on_times_out() -> None:
+    """Framesets keep coming, but none with a new depth frame: the loop would get no
+    frame and stop feeding the glove's liveness. It must end in the documented
+    SourceError, not block for ever."""
+    src = RealSenseSource.__new__(RealSenseSource)
+    Source.__init__(src)
+    src._setup(False, False, 0.1, 0.5)  # align, imu, gravity time constant, frame timeout
+    src._pipe, src._playback, src._rs = _DepthFrozenPipe(), None, None
+    src._with_color, src._pair_tolerance_ms = True, 500 / 30
+    src._to_frame = lambda frameset: frameset.get_depth_frame().get_frame_number()
+    got: list[Any] = []
+    errors: list[str] = []
+
+    def consume() -> None:
+        try:
+            got.extend(src)
+        except SourceError as e:
+            errors.append(str(e))
+
+    reader = threading.Thread(target=consume, daemon=True)
+    reader.start()
+    reader.join(3.0)
+    src._closed = True  # ends a loop that is still blocked
+    assert not reader.is_alive(), "blocked past frame_timeout_s"
+    assert got == [1, 2]
+    assert len(errors) == 1 and "no new depth frame" in errors[0]

@@ -23,7 +23,7 @@ z forward) and at rest the accelerometer reads the reaction to gravity, +g point
 Timing: ``timestamp_s`` is the device timestamp (ms / 1000; hardware or global-time domain)
 for cameras and recordings, the dataset's own time for datasets (TUM / synth timestamps,
 else ``index / fps``). A live camera blocks in ``try_wait_for_frames`` polls of
-:data:`POLL_S` and raises :class:`SourceError` after ``frame_timeout_s`` without a frame;
+:data:`POLL_S` and raises :class:`SourceError` after ``frame_timeout_s`` without a new depth frame;
 a recording ends when the playback reports ``stopped`` and one more poll is empty, so the
 end of a file costs about ``2 * POLL_S``. Gravity is an exponential moving average of the
 accelerometer (time constant ``gravity_time_constant_s``) taken when the frame is handed out.
@@ -376,7 +376,7 @@ class RealSenseSource(Source):
     # Errors
     :class:`RealSenseUnavailableError` without pyrealsense2; :class:`SourceError` when no
     device is connected (``"no RealSense device connected"``), the serial is not found, the
-    camera refuses the mode, or no frame arrives within ``frame_timeout_s``.
+    camera refuses the mode, or no new depth frame arrives within ``frame_timeout_s``.
     """
 
     def __init__(
@@ -615,6 +615,13 @@ class RealSenseSource(Source):
         sensor.start(self._accel_queue)
         self._accel_sensor = sensor
 
+    def _check_frame_timeout(self, last_frame_t: float) -> None:
+        """Raise when no new depth frame came for ``frame_timeout_s``."""
+        if time.monotonic() - last_frame_t > self.frame_timeout_s:
+            raise SourceError(
+                f"no new depth frame from the RealSense within {self.frame_timeout_s:g} s"
+            )
+
     def _drain_accel(self) -> None:
         q = self._accel_queue
         if q is None:
@@ -732,6 +739,7 @@ class RealSenseSource(Source):
         last_frame_t = time.monotonic()
         stopped_polls = 0
         last_number: int | None = None
+        seen_number: int | None = None  # the newest depth frame number seen at all
         pending: Any = None  # a frameset whose colour frame was stale, see below
         while not self._closed:
             try:
@@ -751,17 +759,19 @@ class RealSenseSource(Source):
                     if stopped_polls >= 2:
                         break
                     continue
-                if time.monotonic() - last_frame_t > self.frame_timeout_s:
-                    raise SourceError(
-                        f"no frame from the RealSense within {self.frame_timeout_s:g} s"
-                    )
+                self._check_frame_timeout(last_frame_t)
                 continue
             stopped_polls = 0
-            last_frame_t = time.monotonic()
             depth = frameset.get_depth_frame()
-            if not depth:
+            number = int(depth.get_frame_number()) if depth else None
+            if number is not None and number != seen_number:
+                # Only a new depth frame counts: framesets that bring colour alone, or the
+                # same depth frame again (a frozen depth stream), do not feed the loop.
+                seen_number, last_frame_t = number, time.monotonic()
+            else:
+                self._check_frame_timeout(last_frame_t)
+            if number is None:
                 continue
-            number = int(depth.get_frame_number())
             if number == last_number:
                 continue  # the same depth frame again, with a newer colour frame: already sent
             if pending is not None and int(pending.get_depth_frame().get_frame_number()) != number:
