@@ -28,12 +28,16 @@ from pointgrasp.glove.driver import (
     GloveTimeoutError,
 )
 from pointgrasp.glove.protocol import (
+    HOST_MESSAGE_TYPES,
     Arm,
     ClearFault,
     Fault,
+    Frame,
+    FrameDecoder,
     GetStatus,
     GloveState,
     Grasp,
+    HostHello,
     NakReason,
     Release,
     Stop,
@@ -364,6 +368,101 @@ def test_port_vanishes_then_driver_reconnects_without_rearming(sim: PtySimulator
         glove.wait_for_state(GloveState.HOLDING, 3.0)
     order = [k for k in kinds(glove) if k in (EventKind.DISCONNECTED, EventKind.RECONNECTED)]
     assert order == [EventKind.DISCONNECTED, EventKind.RECONNECTED]
+
+
+def test_reconnect_hellos_do_not_keep_an_unheard_glove_armed(sim: PtySimulator) -> None:
+    """The port drops and comes back with the glove's transmit line dead: the driver
+    keeps saying HELLO and hears nothing. The glove counts a HELLO as a sign of life,
+    so HELLOs closer than its watchdog would keep it holding forever; they must not."""
+    with connect(sim, reconnect_period_s=0.05) as glove:
+        glove.arm()
+        glove.grasp(GRASP_TARGETS, GRASP_LIMITS_MA)
+        glove.wait_for_state(GloveState.HOLDING, 3.0)
+        sim.set_tx_muted(True)
+        sim.unplug()
+        time.sleep(0.05)
+        sim.replug()
+        assert wait_until(lambda: sim.glove.state == GloveState.FAULT, 3.0)
+        assert sim.glove.faults & Fault.HOST_LOST and not sim.glove.motor_powered
+        sim.set_tx_muted(False)
+        assert wait_until(lambda: EventKind.RECONNECTED in kinds(glove), 3.0)
+
+
+def test_a_port_error_outside_oserror_during_reconnect_is_a_failed_attempt(
+    sim: PtySimulator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """pyserial's POSIX port raises termios.error (neither OSError nor SerialException)
+    from reset_input_buffer() on a port that hung up right after opening: one failed
+    attempt, not a dead reader thread that never reconnects."""
+    import termios
+
+    import pointgrasp.glove.driver as driver
+
+    real_open, opened = driver.serial.serial_for_url, []
+
+    def flaky_open(*args: object, **kwargs: object) -> object:
+        port = real_open(*args, **kwargs)
+        opened.append(port)
+        if len(opened) == 2:  # the first reconnect: the plug bounces
+
+            def hung_up() -> None:
+                raise termios.error(5, "Input/output error")
+
+            port.reset_input_buffer = hung_up
+        return port
+
+    monkeypatch.setattr(driver.serial, "serial_for_url", flaky_open)
+    with connect(sim, reconnect_period_s=0.05) as glove:
+        sim.unplug()
+        sim.replug()
+        assert wait_until(lambda: EventKind.RECONNECTED in kinds(glove), 3.0)
+        assert glove.connected and glove.stats.reconnects == 1
+        failures = [e.message for e in glove.events if e.kind == EventKind.RECONNECT_FAILED]
+        assert any("Input/output error" in m for m in failures), failures
+        glove.arm()
+
+
+def test_a_new_session_whose_hello_is_lost_is_not_answered_from_the_old_history(
+    tmp_path: Path,
+) -> None:
+    """A process crashes; the next one's HELLO is lost, so the glove's duplicate history
+    of the old session stays. Had both numbered their commands from 1, the new
+    session's RELEASE (the same seq and bytes as the old one's) would be ACKed from that
+    history and never executed: the hand would stay closed."""
+    with PtySimulator(link_path=tmp_path / "glove") as sim:
+        first = connect(sim)
+        first.arm()
+        first.release()
+        first.grasp(GRASP_TARGETS, GRASP_LIMITS_MA)
+        first.release()
+        first.close(send_stop=False)  # the crash: no STOP
+        # The new session's first HELLO is lost on the wire; the glove's own link-up
+        # HELLO (protocol §4) completes the handshake, and its history is never cleared.
+        glove, real_receive, dropped = sim.glove, sim.glove.receive, []
+
+        def receive(data: bytes) -> None:
+            frames = FrameDecoder(accept=HOST_MESSAGE_TYPES).feed(data)
+            if not dropped and any(
+                isinstance(f, Frame) and isinstance(f.message, HostHello) for f in frames
+            ):
+                dropped.append(data)
+                glove.link_up()
+                return
+            real_receive(data)
+
+        glove.receive = receive  # type: ignore[method-assign]
+        second = connect(sim)
+        second.clear_fault()
+        second.arm()
+        second.grasp(GRASP_TARGETS, GRASP_LIMITS_MA)
+        second.wait_for_state(GloveState.HOLDING, 3.0)
+        second.release()
+        assert wait_until(lambda: sim.glove.state != GloveState.HOLDING, 2.0)
+        assert dropped and sim.glove.duplicate_commands() == []
+        second.close()
+    # Sessions start at random command numbers: the two overlap with odds of 1e-4.
+    seqs = [c.seq for c in sim.glove.executed_commands()]
+    assert len(set(seqs)) == len(seqs)
 
 
 def test_a_failing_reconnect_is_reported_once_per_kind_and_outage(sim: PtySimulator) -> None:

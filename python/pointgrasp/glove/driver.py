@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import logging
+import random
 import threading
 import time
 from collections import deque
@@ -88,7 +89,20 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+try:  # pyserial's POSIX port raises termios.error (neither OSError nor SerialException)
+    import termios  # e.g. from reset_input_buffer() on a pty or adapter that just hung up
+
+    _TERMIOS_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
+except ImportError:  # pragma: no cover - not POSIX
+    _TERMIOS_ERRORS = ()
+#: What a failing port raises: each is a lost link, never a crash of a driver thread.
+PORT_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, *_TERMIOS_ERRORS)
+
 HELLO_RESEND_S = 0.25  # a booting board ignores frames; say HELLO again until it answers
+# Reconnect HELLOs are at least this many of the glove's watchdog periods apart (see
+# Glove._hello_spacing_s): a HELLO feeds the watchdog, and a host that cannot hear the
+# glove must not keep it armed.
+HELLO_WATCHDOG_SPACING = 1.5
 STATUS_STALE_AFTER_S = 0.25  # > 12 STATUS periods at 50 Hz without one: the link is silent
 # Heartbeats vouch for a working link, so they stop when the glove has not been heard for this
 # long (or the reader thread died): a one-way link then trips the glove's watchdog.
@@ -270,10 +284,15 @@ class Glove:
         self._link_broken: str | None = None  # set by a failed write; reader drops the link
         self._decoder = FrameDecoder(accept=GLOVE_MESSAGE_TYPES)
         self._pending: dict[int, _Pending] = {}
-        self._cmd_seq = 0
+        # Where a previous process left off is unknown: if its HELLO is lost, the glove's
+        # duplicate history still holds that session's (seq, CRC) pairs, and a command of
+        # this one with the same seq and bytes (the same start-up order) would be answered
+        # from it instead of executed. A random start makes such a match a 1 in 65536 event.
+        self._cmd_seq = random.SystemRandom().randrange(0x10000)
         self._heartbeat_seq = 0
         self._heartbeat_enabled = True
         self._hello: GloveHello | None = None
+        self._last_hello_sent_s: float | None = None  # monotonic, any handshake
         self._status: StatusSample | None = None
         self._status_count = 0
         self._stale_reported = False
@@ -547,7 +566,7 @@ class Glove:
                 raise GloveDisconnectedError(f"glove link is down ({self._url})")
             try:
                 port.write(frame)
-            except (serial.SerialException, OSError) as exc:
+            except PORT_ERRORS as exc:
                 # Only the reader thread closes ports (closing under a blocked read is unsafe);
                 # flag it and let the reader drop and reconnect.
                 self._link_broken = f"write failed: {exc}"
@@ -574,7 +593,7 @@ class Glove:
             )
         except ValueError as exc:
             raise GloveConfigError(f"cannot open {self._url!r}: {exc}") from exc
-        except (serial.SerialException, OSError) as exc:
+        except PORT_ERRORS as exc:
             raise GloveDisconnectedError(f"cannot open {self._url!r}: {exc}") from exc
 
     def _handshake(self, port: serial.SerialBase) -> tuple[GloveHello, list[Frame | DecodeError]]:
@@ -583,7 +602,7 @@ class Glove:
         dispatch once it has reported the connection (so events come in a readable order)."""
         try:
             return self._handshake_io(port)
-        except (serial.SerialException, OSError) as exc:
+        except PORT_ERRORS as exc:
             raise GloveDisconnectedError(f"port failed during handshake: {exc}") from exc
 
     def _handshake_io(
@@ -604,9 +623,12 @@ class Glove:
                 raise GloveTimeoutError(
                     f"no HELLO from the glove on {self._url} within {self._hello_timeout_s} s"
                 )
-            if now >= next_hello_s:
+            spacing_s = self._hello_spacing_s()
+            last_s = self._last_hello_sent_s
+            if now >= next_hello_s and (last_s is None or now - last_s >= spacing_s):
                 port.write(encode(HostHello(), self._alloc_cmd_seq()))
-                next_hello_s = now + HELLO_RESEND_S
+                self._last_hello_sent_s = now
+                next_hello_s = now + spacing_s
             waiting = port.in_waiting
             data = port.read(waiting if waiting > 0 else 1)
             for item in decoder.feed(data):
@@ -621,6 +643,19 @@ class Glove:
                     early.append(item)
         self._decoder = decoder
         return hello, early
+
+    def _hello_spacing_s(self) -> float:
+        """Time between two HELLOs, across reconnect attempts too.
+
+        The glove counts a HELLO as a sign of life (protocol §7). While reconnecting,
+        the driver cannot hear the glove (the link may be one-way), so its HELLOs must
+        not keep a glove that may still be armed alive: once a glove has told its
+        watchdog, they are spaced wider than it, and the glove trips HOST_LOST
+        between them as it would without a host. The loop clears that on reconnect.
+        """
+        if self._hello is None:
+            return HELLO_RESEND_S
+        return max(HELLO_RESEND_S, HELLO_WATCHDOG_SPACING * self._hello.watchdog_ms / 1000)
 
     def _check_hello(self, hello: GloveHello) -> None:
         if hello.protocol_version != PROTOCOL_VERSION:
@@ -742,7 +777,7 @@ class Glove:
             try:
                 waiting = port.in_waiting
                 data = port.read(waiting if waiting > 0 else 1)
-            except (serial.SerialException, OSError) as exc:
+            except PORT_ERRORS as exc:
                 if not self._closing.is_set():
                     self._drop_link(f"read failed: {exc}")
                 continue
