@@ -334,6 +334,30 @@ def test_glove_that_cannot_be_heard_is_not_kept_alive(sim: PtySimulator) -> None
         sim.set_tx_muted(False)
 
 
+def test_status_stale_is_reported_on_the_reader_thread_and_never_delays_heartbeats(
+    sim: PtySimulator,
+) -> None:
+    """A slow event callback (a log sink, a UI) reacting to STATUS_STALE: run on the
+    heartbeat thread it held heartbeats back, and the glove faulted HOST_LOST although
+    host and link were alive."""
+    threads: list[str] = []
+
+    def on_event(event: GloveEvent) -> None:
+        if event.kind is EventKind.STATUS_STALE:
+            threads.append(threading.current_thread().name)
+            time.sleep(0.3)  # longer than the watchdog
+
+    with connect(sim, on_event=on_event) as glove:
+        glove.arm()
+        time.sleep(0.1)
+        sim.set_tx_muted(True)  # 0.35 s without a glove frame: stale, not lost
+        time.sleep(0.35)
+        sim.set_tx_muted(False)
+        time.sleep(0.5)
+        assert threads == ["glove-reader"]
+        assert sim.glove.state == GloveState.ARMED_IDLE and not sim.glove.faults
+
+
 # ----------------------------------------------------------------------------- unplug
 
 

@@ -784,6 +784,23 @@ class Glove:
             if data:
                 for item in self._decoder.feed(data):
                     self._dispatch(item)
+            self._check_status_stale()
+
+    def _check_status_stale(self) -> None:
+        """Reader thread: report a connected glove whose STATUS stopped coming.
+
+        Here and not on the heartbeat thread: events (and the application's callback)
+        run on the reader thread only, and a slow callback must never delay a heartbeat.
+        The read timeout (``READ_TIMEOUT_S``) bounds how late it is noticed.
+        """
+        if self._stale_reported or self._port is None:
+            return
+        last = self._status
+        last_s = self._connected_s if last is None else max(last.received_s, self._connected_s)
+        now = time.monotonic()
+        if now - last_s > STATUS_STALE_AFTER_S:
+            self._stale_reported = True
+            self._emit(EventKind.STATUS_STALE, f"no STATUS for {now - last_s:.2f} s")
 
     def _heartbeat_loop(self) -> None:
         period = self._heartbeat_period_s
@@ -799,11 +816,6 @@ class Glove:
                 self._heartbeat_seq = (self._heartbeat_seq + 1) & 0xFFFF
                 with contextlib.suppress(GloveDisconnectedError):
                     self._send_frame(encode(Heartbeat(), self._heartbeat_seq))
-            last = self._status
-            last_s = self._connected_s if last is None else max(last.received_s, self._connected_s)
-            if not self._stale_reported and now - last_s > STATUS_STALE_AFTER_S:
-                self._stale_reported = True
-                self._emit(EventKind.STATUS_STALE, f"no STATUS for {now - last_s:.2f} s")
 
     def _heartbeat_allowed(self, now: float) -> bool:
         if not self._heartbeat_enabled or not self._reader.is_alive():
