@@ -457,6 +457,20 @@ def test_overcurrent_trips_and_cannot_be_cleared_while_present() -> None:
     assert bench.glove.state == GloveState.DISARMED
 
 
+def test_a_stop_first_is_no_way_around_a_fault_whose_cause_persists() -> None:
+    """STOP in FAULT goes to STOPPED with the fault still latched; CLEAR_FAULT there is
+    refused while the overcurrent lasts, as in FAULT (protocol §6)."""
+    bench = Bench().armed()
+    bench.glove.set_external_load_ma(FLEXION, 2000)
+    bench.run(0.01, heartbeat_s=0.005)
+    assert bench.send(Stop()) == ack(bench, MsgType.STOP)
+    assert bench.glove.state == GloveState.STOPPED and bench.glove.faults & Fault.OVERCURRENT
+    assert bench.send(ClearFault()) == nak(bench, MsgType.CLEAR_FAULT, NakReason.FAULT_ACTIVE)
+    bench.glove.set_external_load_ma(FLEXION, 0)
+    assert bench.send(ClearFault()) == ack(bench, MsgType.CLEAR_FAULT)
+    assert bench.glove.state == GloveState.DISARMED
+
+
 def test_contact_position_for_width() -> None:
     assert contact_position_for_width(0.06, max_aperture_m=0.12) == pytest.approx(0.5)
     assert contact_position_for_width(0.2) == 0.0
