@@ -412,6 +412,25 @@ def test_reconnect_hellos_do_not_keep_an_unheard_glove_armed(sim: PtySimulator) 
         assert wait_until(lambda: EventKind.RECONNECTED in kinds(glove), 3.0)
 
 
+def test_two_drops_in_quick_succession_keep_a_glove_that_is_heard_holding(
+    sim: PtySimulator,
+) -> None:
+    """The wide HELLO spacing is for a glove that cannot be heard: after a reconnect
+    whose glove talks, a second drop a moment later must reconnect at once, before the
+    glove's watchdog runs out and drops the held object."""
+    with connect(sim, reconnect_period_s=0.05) as glove:
+        glove.arm()
+        glove.grasp(GRASP_TARGETS, GRASP_LIMITS_MA)
+        glove.wait_for_state(GloveState.HOLDING, 3.0)
+        for k in (1, 2):
+            sim.unplug()
+            sim.replug()
+            assert wait_until(lambda k=k: glove.stats.reconnects == k, 3.0)
+            time.sleep(0.1)
+        time.sleep(0.2)
+        assert sim.glove.state == GloveState.HOLDING and not sim.glove.faults
+
+
 def test_a_port_error_outside_oserror_during_reconnect_is_a_failed_attempt(
     sim: PtySimulator, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -648,3 +648,37 @@ def test_a_depth_stream_that_freezes_while_colour_goes_on_times_out() -> None:
     assert not reader.is_alive(), "blocked past frame_timeout_s"
     assert got == [1, 2]
     assert len(errors) == 1 and "no new depth frame" in errors[0]
+
+
+class _ScriptedPipe:
+    """Framesets (depth, colour) in the order the SDK's syncer hands them out."""
+
+    def __init__(self, pairs: list[tuple[int, int]]) -> None:
+        self.pairs = pairs
+
+    def try_wait_for_frames(self, timeout_ms: int) -> tuple[bool, Any]:
+        if not self.pairs:
+            time.sleep(timeout_ms / 1000)
+            return False, None
+        depth, color = (_FakeFrame(n) for n in self.pairs.pop(0))
+        return True, SimpleNamespace(get_depth_frame=lambda: depth, get_color_frame=lambda: color)
+
+
+def test_a_slow_consumer_is_not_taken_for_a_frozen_camera() -> None:
+    """The time the loop spends on a frame is not camera silence: one iteration longer
+    than frame_timeout_s, then the same depth frame with newer colour, then new ones."""
+    src = RealSenseSource.__new__(RealSenseSource)
+    Source.__init__(src)
+    src._setup(False, False, 0.1, 0.3)
+    src._pipe = _ScriptedPipe([(1, 1), (1, 2), (2, 2), (3, 3)])
+    src._playback, src._rs = None, None
+    src._with_color, src._pair_tolerance_ms = True, 500 / 30
+    src._to_frame = lambda frameset: frameset.get_depth_frame().get_frame_number()
+    got = []
+    for number in src:
+        got.append(number)
+        if number == 1:
+            time.sleep(0.4)  # one slow frame of the loop
+        if len(got) == 3:
+            break
+    assert got == [1, 2, 3]

@@ -777,6 +777,7 @@ class RealSenseSource(Source):
             if pending is not None and int(pending.get_depth_frame().get_frame_number()) != number:
                 yield self._to_frame(pending)  # its own colour frame never came: send it stale
                 last_number, pending = int(pending.get_depth_frame().get_frame_number()), None
+                last_frame_t = time.monotonic()  # the consumer's time is not the camera's
             # The pipeline's syncer hands out (depth N, colour N-1) before (depth N, colour N)
             # when frames arrive faster than real time; hold such a set for one more set.
             color = frameset.get_color_frame() if self._with_color else None
@@ -789,6 +790,7 @@ class RealSenseSource(Source):
             pending = None
             last_number = number
             yield self._to_frame(frameset)
+            last_frame_t = time.monotonic()  # the consumer's time is not the camera's
         if pending is not None and not self._closed:
             yield self._to_frame(pending)
 

@@ -292,7 +292,9 @@ class Glove:
         self._heartbeat_seq = 0
         self._heartbeat_enabled = True
         self._hello: GloveHello | None = None
-        self._last_hello_sent_s: float | None = None  # monotonic, any handshake
+        # When the last HELLO went out with no glove frame heard since (monotonic), or
+        # None: the wide spacing of _hello_spacing_s applies only while unheard.
+        self._last_hello_sent_s: float | None = None
         self._status: StatusSample | None = None
         self._status_count = 0
         self._stale_reported = False
@@ -623,15 +625,18 @@ class Glove:
                 raise GloveTimeoutError(
                     f"no HELLO from the glove on {self._url} within {self._hello_timeout_s} s"
                 )
-            spacing_s = self._hello_spacing_s()
-            last_s = self._last_hello_sent_s
-            if now >= next_hello_s and (last_s is None or now - last_s >= spacing_s):
+            unheard_s = self._last_hello_sent_s
+            if now >= next_hello_s and (
+                unheard_s is None or now - unheard_s >= self._hello_spacing_s()
+            ):
                 port.write(encode(HostHello(), self._alloc_cmd_seq()))
                 self._last_hello_sent_s = now
-                next_hello_s = now + spacing_s
+                next_hello_s = now + HELLO_RESEND_S
             waiting = port.in_waiting
             data = port.read(waiting if waiting > 0 else 1)
             for item in decoder.feed(data):
+                if isinstance(item, Frame):
+                    self._last_hello_sent_s = None  # heard: the link works both ways
                 if isinstance(item, DecodeError) and item.kind == DecodeErrorKind.BAD_VERSION:
                     raise GloveProtocolError(
                         f"glove speaks another protocol version: {item.detail}"
@@ -645,13 +650,15 @@ class Glove:
         return hello, early
 
     def _hello_spacing_s(self) -> float:
-        """Time between two HELLOs, across reconnect attempts too.
+        """Least time between two HELLOs with no glove frame heard in between, across
+        reconnect attempts too.
 
-        The glove counts a HELLO as a sign of life (protocol §7). While reconnecting,
-        the driver cannot hear the glove (the link may be one-way), so its HELLOs must
-        not keep a glove that may still be armed alive: once a glove has told its
-        watchdog, they are spaced wider than it, and the glove trips HOST_LOST
-        between them as it would without a host. The loop clears that on reconnect.
+        The glove counts a HELLO as a sign of life (protocol §7). A driver that cannot
+        hear the glove (the link may be one-way) must not keep a glove that may still be
+        armed alive with them: once a glove has told its watchdog, unanswered HELLOs are
+        spaced wider than it, and the glove trips HOST_LOST between them as it would
+        without a host (the loop clears that on reconnect). Any glove frame heard ends
+        the wait: the link works both ways, and HELLOs go every ``HELLO_RESEND_S``.
         """
         if self._hello is None:
             return HELLO_RESEND_S
@@ -835,6 +842,7 @@ class Glove:
             logger.debug("bad frame from glove: %s %s", item.kind.value, item.detail)
             return
         self._last_rx_s = time.monotonic()
+        self._last_hello_sent_s = None  # the glove is heard: a HELLO needs no wide spacing
         with self._stats_lock:
             self._frames_received += 1
             if self._last_glove_seq is not None:
