@@ -234,6 +234,30 @@ def test_config_rejects_values_past_the_core_limits(tmp_path, section, key, valu
         PipelineConfig.from_toml(f)
 
 
+@pytest.mark.parametrize(
+    ("section", "key", "value"),
+    [
+        ("plane", "confidence", 1.5),
+        ("plane", "confidence", 0.0),
+        ("cluster", "min_points", 0),
+        ("plane", "min_inlier_fraction", 1.5),
+        ("shape", "min_inlier_fraction", 2.0),
+        ("handle", "min_handle_fraction", 1.01),
+        ("handle", "dbscan_min_points", 0),
+        ("handle", "model_path", 5),
+    ],
+)
+def test_config_rejects_values_every_frame_would_fail_or_silently_ignore(
+    tmp_path, section, key, value
+):
+    """A confidence or a cluster size the core refuses crashed every frame; a fraction
+    above 1 made a rule that can never pass (no table, every shape irregular)."""
+    f = tmp_path / "c.toml"
+    f.write_text(f"[{section}]\n{key} = {value}\n")
+    with pytest.raises(ConfigError, match=rf"{section}\.{key} must"):
+        PipelineConfig.from_toml(f)
+
+
 def test_a_45_cm_dowel_is_an_object_and_a_cluster_past_the_length_limit_is_rejected_with_why():
     """Long graspable things (a broom handle, a pan) are objects; a cluster longer than
     ``cluster.max_object_extent_m`` is listed in ``rejected`` with its reason, not

@@ -281,3 +281,39 @@ def test_crop_sets_concatenate_cloud_by_cloud(tmp_path):
     joined.save(tmp_path / "j.npz")
     back = load_split(tmp_path / "j.npz")
     np.testing.assert_array_equal(back.offsets, want.offsets)
+
+
+class _BadSegmenter:
+    """Returns what a broken or mis-wired model might: ``make(clouds)``."""
+
+    def __init__(self, make):
+        self.make = make
+
+    def segment(self, objects):
+        return self.make(objects)
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda objs: [np.zeros(len(o.points), np.uint8) for o in objs[:-1]], "masks for"),
+        (lambda objs: [np.full(len(o.points), 0.1) for o in objs], "expected 0/1"),
+        (lambda objs: [np.full(len(o.points), 2, np.int64) for o in objs], "outside 0"),
+        (lambda objs: [np.zeros((len(o.points), 1), np.uint8) for o in objs], "shape"),
+    ],
+    ids=["one short", "probabilities", "a third class", "2-D"],
+)
+def test_a_segmenter_whose_output_is_not_one_0_1_label_per_point_is_an_error(
+    mug_frame, make, match
+):
+    """A short list silently dropped objects; probabilities or a third class counted
+    as "handle" for every point; a 2-D mask crashed in the middle of a frame."""
+    from pointgrasp.segmentation import ModelError
+
+    cfg = PipelineConfig()
+    cfg.handle.mode = "auto"
+    pipeline = Pipeline(cfg, segmenter=_BadSegmenter(make))
+    with pytest.raises(ModelError, match=match):
+        pipeline.process(
+            mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
+        )

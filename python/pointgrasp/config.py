@@ -53,7 +53,10 @@ class CoarseConfig:
     #: 848x480: a camera with a shorter focal length gets a proportionally
     #: smaller stride (424x240: 1), so the samples are no farther apart.
     stride_px: int = 3
-    #: Optional voxel down-sampling of the coarse cloud (0 = off).
+    #: Optional voxel down-sampling of the coarse cloud (0 = off). The coarse
+    #: points are then off the pixel grid, so the recovery does not join clusters
+    #: along full-resolution surfaces (a box top seen at a grazing angle may then
+    #: be measured from its front strip).
     voxel_m: float = 0.0
 
 
@@ -101,12 +104,12 @@ class ClusterConfig:
     min_object_extent_m: float = 0.007
     #: Longer footprints are furniture or clutter, not graspable objects (a 40 cm
     #: pan or broom handle is within; whether the hand can close around the width is
-    #: the intent's ``max_aperture_m``). Rejected clusters are listed in the
-    #: frame's ``rejected``.
+    #: the intent's `max_aperture_m`). Rejected clusters are listed in the
+    #: frame's `rejected`.
     max_object_extent_m: float = 0.6
     #: A footprint cut by the image border may go on out of view (a shelf, the
     #: far side of a tray standing on edge): longer than this, it is rejected
-    #: as too_large unless it is seen whole.
+    #: as `too_large` unless it is seen whole.
     max_truncated_extent_m: float = 0.35
 
 
@@ -183,6 +186,10 @@ class PipelineConfig:
             "shape.fit_threshold_m": self.shape.fit_threshold_m,
             "depth.stride": self.depth.stride,
             "plane.sample_stride": self.plane.sample_stride,
+            "plane.confidence": self.plane.confidence,
+            "cluster.min_points": self.cluster.min_points,
+            "handle.dbscan_eps_m": self.handle.dbscan_eps_m,
+            "handle.dbscan_min_points": self.handle.dbscan_min_points,
         }
         for name, v in positive.items():
             if v <= 0:
@@ -197,6 +204,21 @@ class PipelineConfig:
         for name, (v, lo, hi) in bounded.items():
             if not lo <= v <= hi:
                 raise ConfigError(f"{name} must be in {lo}..{hi}, got {v}")
+        # Probabilities and fractions: above 1 a rule can never pass (no table is ever
+        # found; every primitive is "irregular"), silently.
+        fractions = {
+            "plane.confidence": self.plane.confidence,
+            "plane.min_inlier_fraction": self.plane.min_inlier_fraction,
+            "shape.min_inlier_fraction": self.shape.min_inlier_fraction,
+            "handle.min_handle_fraction": self.handle.min_handle_fraction,
+        }
+        for name, v in fractions.items():
+            if v > 1:
+                raise ConfigError(f"{name} must be at most 1, got {v}")
+        if self.handle.model_path is not None and not isinstance(self.handle.model_path, str):
+            raise ConfigError(
+                f"handle.model_path must be a path string, got {type(self.handle.model_path).__name__}"
+            )
         if self.depth.max_depth_m <= self.depth.min_depth_m:
             raise ConfigError("depth.max_depth_m must be > depth.min_depth_m")
         if self.prism.max_height_m <= self.prism.min_height_m:

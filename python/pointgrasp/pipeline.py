@@ -164,6 +164,28 @@ class PartSegmenter(Protocol):
     def segment(self, objects: Sequence[ObjectCloud]) -> list[npt.NDArray[np.integer]]: ...
 
 
+def _checked_masks(masks: list[npt.ArrayLike], sizes: list[int]) -> list[npt.NDArray[np.uint8]]:
+    """A :class:`PartSegmenter`'s labels, checked: one 1-D mask per object, one label
+    per point, each 0 (body) or 1 (handle). Anything else raises
+    :class:`~pointgrasp.segmentation.ModelError` naming the object: zipping a short
+    list dropped objects, and a probability or a third class counted as "handle"."""
+    from pointgrasp.segmentation import ModelError
+
+    if len(masks) != len(sizes):
+        raise ModelError(f"the segmenter returned {len(masks)} masks for {len(sizes)} objects")
+    checked = []
+    for k, (mask, n) in enumerate(zip(masks, sizes)):
+        m = np.asarray(mask)
+        if m.shape != (n,):
+            raise ModelError(f"the segmenter's mask {k} has shape {m.shape}, expected ({n},)")
+        if not (np.issubdtype(m.dtype, np.integer) or m.dtype == np.bool_):
+            raise ModelError(f"the segmenter's mask {k} is {m.dtype}, expected 0/1 integers")
+        if m.size and (int(m.min()) < 0 or int(m.max()) > 1):
+            raise ModelError(f"the segmenter's mask {k} has labels outside 0 (body) / 1 (handle)")
+        checked.append(m.astype(np.uint8))
+    return checked
+
+
 def _unit(v: F64) -> F64:
     n = float(np.linalg.norm(v))
     return v / n if n > 1e-12 else v
@@ -448,6 +470,7 @@ class Pipeline:
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
             masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
+            masks = list(_checked_masks(masks, [len(c) for c, _ in clouds]))
         results: list[ObjectResult] = []
         rejected: list[RejectedCluster] = []
         grasp_options = self._grasp_options(scale)
