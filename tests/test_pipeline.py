@@ -55,6 +55,33 @@ def test_widths_exact_without_noise(distance_m, elevation_deg):
         assert not o.truncated
 
 
+@pytest.mark.parametrize(
+    ("distance_m", "elevation_deg"), [(0.45, 45), (0.6, 30), (0.35, 60), (0.7, 20)]
+)
+def test_a_gravity_estimate_off_by_more_than_the_angle_limit_gives_no_table(
+    distance_m, elevation_deg
+):
+    """Gravity 21-30 degrees off the table's normal (a miscalibrated IMU, a wrist
+    accelerating): the plane held near it cut through the real table a few degrees
+    off, and the part of the table rising above it became phantom objects (a patch
+    of table as a 35 mm "box", the 20 mm cylinder measured 9.6 mm). That plane has
+    the rest of the table under it: no table, so no objects. Within the limit, the
+    true table and every object."""
+    cam = Camera.look_at((0, 0.03, 0.03), distance_m, elevation_deg)
+    depth = d435_noise(render(SCENE, cam, INTR), INTR, np.random.default_rng(0))
+    down = cam.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    for tilt_deg in (0, 10, 19, 21, 25, 30):
+        a = math.radians(tilt_deg)
+        tilt = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+        result = Pipeline().process(depth, INTR, gravity=tilt @ down)
+        if tilt_deg < PipelineConfig().plane.max_angle_deg:
+            assert result.plane is not None, tilt_deg
+            assert abs(result.plane[:3] @ cam.table_plane()[:3]) > math.cos(math.radians(1))
+            assert len(result.objects) >= len(SCENE) - 1, tilt_deg  # the lying one can hide
+        else:
+            assert result.plane is None and result.objects == [], (tilt_deg, result.plane)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_widths_with_d435_noise(seed):
     rng = np.random.default_rng(seed)

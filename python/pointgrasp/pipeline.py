@@ -146,6 +146,14 @@ def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, 
     return max(eps_m, spacing_factor * stride * z_far / fx)
 
 
+#: A gravity-held plane with more points than this share of its inliers just under
+#: it, inside its outline, cuts through the real table: no table (see
+#: ``Pipeline._table_is_undercut``).
+UNDERCUT_FRACTION = 0.05
+UNDERCUT_DEPTH_M = 0.03
+UNDERCUT_INSET_M = 0.02
+
+
 @dataclass
 class ObjectCloud:
     """What a :class:`PartSegmenter` sees of one object."""
@@ -377,6 +385,11 @@ class Pipeline:
             sigma_per_m2=scale.sigma_per_m2,
         )
         t = lap("crop", t)
+        if prior is not None and self._table_is_undercut(
+            pts, plane, plane_pts, inliers, stride_p, scale
+        ):
+            timings["total"] = (time.perf_counter() - t0) * 1e3
+            return empty
         objects: list[ObjectResult] = []
         rejected: list[RejectedCluster] = []
         if len(above) >= cfg.cluster.min_points:
@@ -458,6 +471,45 @@ class Pipeline:
         return [(pts[a:b], pix[a:b]) for a, b in zip(offsets[:-1], offsets[1:])]
 
     # ---- per object -------------------------------------------------------------
+
+    def _table_is_undercut(
+        self,
+        pts: F32,
+        plane: F64,
+        plane_pts: F32,
+        inliers: npt.NDArray[np.uint32],
+        stride_p: int,
+        scale: CameraScale,
+    ) -> bool:
+        """Whether many points lie just under the plane, well inside its outline.
+
+        Nothing can be seen through a table. A plane held within ``max_angle_deg`` of a
+        gravity estimate that is off (a miscalibrated IMU, the wrist accelerating) can
+        instead cut through the real table a few degrees off: a strip of it becomes the
+        "table", the part rising above it phantom objects, and the part sinking below it
+        this test. Counted: points under the plane by more than the objects' noise floor
+        and at most ``UNDERCUT_DEPTH_M``, at least ``UNDERCUT_INSET_M`` inside the
+        outline (the front face of a table's edge is under its top, at the outline).
+        A true table has next to none; every misled plane of the tests had a fifth of
+        its inliers' count or more.
+        """
+        cfg = self.config
+        flipped = -np.asarray(plane, dtype=np.float64)
+        try:
+            polygon, _, _ = g.plane_hull(plane_pts, flipped, inliers)
+        except DegenerateInputError:
+            return False
+        below = g.prism_crop(
+            pts,
+            flipped,
+            polygon,
+            min_height=cfg.prism.min_height_m,
+            max_height=UNDERCUT_DEPTH_M,
+            margin=-UNDERCUT_INSET_M,
+            noise_sigmas=cfg.prism.noise_sigmas,
+            sigma_per_m2=scale.sigma_per_m2,
+        )
+        return len(below) > UNDERCUT_FRACTION * len(inliers) * stride_p
 
     def _objects(
         self,
