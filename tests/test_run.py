@@ -88,3 +88,14 @@ def test_dry_run_and_bad_source(approach, tmp_path, capsys):
     )
     assert main(["run", "--source", str(tmp_path / "missing"), "--glove", "none"]) == 2
     assert "missing" in capsys.readouterr().err
+
+
+def test_a_single_depth_png_runs_with_intrinsics(approach, capsys):
+    """docs/sources.md lists FILE.png as a source; it needs intrinsics, which `run` now
+    takes (it named the flag in its error, without having it)."""
+    png = str(approach / "depth" / "000000.png")
+    intrinsics = str(approach / "camera_intrinsic.json")
+    assert main(["run", "--source", png, "--glove", "none"]) == 2
+    assert "--intrinsics" in capsys.readouterr().err
+    assert main(["run", "--source", png, "--intrinsics", intrinsics, "--glove", "none"]) == 0
+    assert "1 frames" in capsys.readouterr().err

@@ -228,6 +228,52 @@ def test_bad_dwell_or_reach_fails_before_the_glove_is_opened(args, monkeypatch, 
     assert args[0] in capsys.readouterr().err
 
 
+def test_a_log_or_model_that_would_fail_on_the_first_frame_fails_before_the_glove_is_armed(
+    monkeypatch, capsys, tmp_path
+) -> None:
+    """A --log that is a directory, or a handle model that is not there, crashed the
+    loop with a traceback after the glove had been armed and its motors powered."""
+    opened = []
+    monkeypatch.setattr(run, "_open_glove", lambda *a, **k: opened.append(a))
+    base = ["run", "--source", "synthetic", "--glove", "sim"]
+    assert main([*base, "--log", str(tmp_path)]) == 2
+    assert "--log" in capsys.readouterr().err
+    assert main([*base, "--log", str(tmp_path / "no" / "such" / "events.jsonl")]) == 2
+    assert "no such directory" in capsys.readouterr().err
+    config = tmp_path / "auto.toml"
+    config.write_text('[handle]\nmode = "auto"\nmodel_path = "/nonexistent/handle.onnx"\n')
+    assert main([*base, "--config", str(config)]) == 2
+    assert "handle model not found" in capsys.readouterr().err
+    assert not opened
+
+
+def test_ctrl_c_during_a_run_exits_130(monkeypatch, capsys) -> None:
+    def interrupted(*args: Any, **kwargs: Any) -> Any:
+        raise KeyboardInterrupt
+
+    class NoFrames:
+        def __enter__(self) -> NoFrames:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            pass
+
+    import pointgrasp.sources
+
+    monkeypatch.setattr(pointgrasp.sources, "open_source", lambda *a, **k: NoFrames())
+    monkeypatch.setattr(run, "run_loop", interrupted)
+    assert main(["run", "--source", "any", "--glove", "none"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+
+
+def test_demo_checks_its_arguments_before_rendering(tmp_path, capsys) -> None:
+    out = tmp_path / "demo"
+    assert main(["demo", "--dwell", "-1", "--out", str(out)]) == 2
+    assert main(["demo", "--frames", "0", "--out", str(out)]) == 2
+    assert not out.exists()
+    assert "error" in capsys.readouterr().err
+
+
 def test_frames_with_broken_stamps_are_skipped_and_still_count() -> None:
     nan_stamped = (_frame(k, float("nan")) for k in range(1000))
     pipeline = OneObjectPipeline()

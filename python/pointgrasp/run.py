@@ -564,6 +564,19 @@ def _set_threads(n: int) -> None:
         raise SystemExit(f"error: --threads: {e}") from None
 
 
+def _check_writable(path: Path, flag: str) -> None:
+    """Raise ValueError naming ``flag`` unless ``path`` can be written as a file."""
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a directory")
+    if not path.parent.is_dir():
+        raise ValueError(f"{flag} {path}: no such directory {path.parent}")
+    try:
+        with path.open("a"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot write ({e.strerror or e})") from e
+
+
 def _run_cmd(args: argparse.Namespace) -> int:
     from rich.console import Console
 
@@ -571,6 +584,7 @@ def _run_cmd(args: argparse.Namespace) -> int:
     from pointgrasp.glove.protocol import GloveError
     from pointgrasp.intent import IntentDetector
     from pointgrasp.pipeline import Pipeline
+    from pointgrasp.segmentation import ModelError
     from pointgrasp.sources import SourceError, open_source
 
     console = Console(stderr=True)
@@ -578,10 +592,20 @@ def _run_cmd(args: argparse.Namespace) -> int:
         _set_threads(args.threads)
         config = PipelineConfig.from_toml(args.config) if args.config else PipelineConfig()
         intent_config = _intent_config(args)
-        source = open_source(
-            args.source, **({} if args.realtime is None else {"realtime": args.realtime})
-        )
-    except (ConfigError, SourceError, ValueError) as e:
+        # Everything that can fail on the first frame fails here, before the glove is
+        # armed: the event log's path and the handle model.
+        if args.log is not None:
+            _check_writable(Path(args.log), "--log")
+        pipeline = Pipeline(config)
+        if pipeline.segmenter is not None and hasattr(pipeline.segmenter, "load"):
+            pipeline.segmenter.load()
+        options: dict[str, Any] = {} if args.realtime is None else {"realtime": args.realtime}
+        if args.intrinsics is not None:
+            from pointgrasp.io import Intrinsics
+
+            options["intrinsics"] = Intrinsics.from_open3d_json(args.intrinsics)
+        source = open_source(args.source, **options)
+    except (ConfigError, SourceError, ModelError, ValueError, OSError) as e:
         console.print(f"[red]error:[/] {escape(str(e))}")
         return 2
     try:
@@ -589,7 +613,7 @@ def _run_cmd(args: argparse.Namespace) -> int:
             stats = run_loop(
                 source,
                 glove,
-                pipeline=Pipeline(config),
+                pipeline=pipeline,
                 intent=IntentDetector(intent_config),
                 log_path=args.log,
                 echo=sys.stdout if args.print_events else None,
@@ -605,7 +629,7 @@ def _run_cmd(args: argparse.Namespace) -> int:
         return 4
     except KeyboardInterrupt:
         console.print("interrupted: glove left in STOP")
-        return 0
+        return 130  # as every other command: a script can tell it from a finished run
     console.print(
         f"{stats.frames} frames, {stats.fps:.1f} fps (processing), {stats.grasps} grasp(s), {stats.releases} release(s), {stats.faults} fault(s)"
     )
@@ -623,11 +647,11 @@ def _demo_cmd(args: argparse.Namespace) -> int:
     from pointgrasp.pipeline import Pipeline
     from pointgrasp.sources import open_source
     from pointgrasp.synth import DatasetSpec, generate_dataset
+    from pointgrasp.synth.errors import SynthError
 
     console = Console(stderr=True)
     out = Path(args.out)
     seq_dir = out / "approach"
-    console.print(f"[bold]1/3[/] rendering a synthetic approach sequence into {seq_dir}")
     spec = DatasetSpec(
         scenes=1,
         seed=args.seed,
@@ -636,6 +660,13 @@ def _demo_cmd(args: argparse.Namespace) -> int:
         frames=args.frames,
         n_objects=3,
     )
+    try:  # the arguments, before a sequence is rendered for nothing
+        intent_config = _intent_config(args)
+        spec.validate()
+    except (SynthError, ValueError) as e:
+        console.print(f"[red]error:[/] {escape(str(e))}")
+        return 2
+    console.print(f"[bold]1/3[/] rendering a synthetic approach sequence into {seq_dir}")
     generate_dataset(seq_dir, spec, overwrite=True)
     scene = sorted(p for p in seq_dir.iterdir() if (p / "depth").is_dir())[0]
     gt = json.loads((scene / "groundtruth.json").read_text())
@@ -650,7 +681,7 @@ def _demo_cmd(args: argparse.Namespace) -> int:
         if any(e.event == "grasp" for e in events):
             grasp_frame.update(frame=frame, result=result, target=intent.target)
 
-    intent = IntentDetector(_intent_config(args))
+    intent = IntentDetector(intent_config)
     source = open_source(str(scene), realtime=False)
     with source, _open_glove("sim", console, intent.config) as glove:
         stats = run_loop(
@@ -719,7 +750,14 @@ def _rerun_available() -> bool:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="camera → intent → glove: the live loop")
     p.add_argument(
-        "--source", required=True, help="realsense[:SERIAL] | FILE.bag | FILE.db3 | DATASET"
+        "--source",
+        required=True,
+        help="realsense[:SERIAL] | FILE.bag | FILE.db3 | DATASET | FILE.png (with --intrinsics)",
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        help="Open3D camera_intrinsic.json (a single depth PNG needs it; overrides a dataset's)",
     )
     p.add_argument(
         "--glove",
