@@ -101,3 +101,38 @@ def test_detect_bad_config_is_reported(dataset, tmp_path, capsys):
         == 2
     )
     assert "nope" in capsys.readouterr().err
+
+
+def test_detect_checks_its_outputs_before_the_first_frame(dataset, tmp_path, capsys):
+    """A directory as --out failed only after every frame was processed, with a
+    traceback, and left a stray .part file beside it."""
+    assert main(["detect", str(dataset), "--out", str(tmp_path)]) == 2
+    assert "is a directory" in " ".join(capsys.readouterr().err.split())  # rich wraps
+    not_a_dir = tmp_path / "overlays.txt"
+    not_a_dir.write_text("")
+    out = tmp_path / "r.jsonl"
+    assert main(["detect", str(dataset), "--out", str(out), "--overlays", str(not_a_dir)]) == 2
+    assert "--overlays" in " ".join(capsys.readouterr().err.split())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["overlays.txt"]
+
+
+def test_an_interrupted_detect_leaves_no_half_written_results(dataset, tmp_path, monkeypatch):
+    from pointgrasp.pipeline import Pipeline
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Pipeline, "process", interrupted)
+    assert main(["detect", str(dataset), "--out", str(tmp_path / "r.jsonl")]) == 130
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_malformed_gravity_file_is_ignored_with_a_note(dataset, tmp_path, capsys):
+    """As `pointgrasp run` reads the same dataset: a traceback in `detect` before."""
+    import shutil
+
+    copy = tmp_path / "ds"
+    shutil.copytree(dataset, copy)
+    (copy / "gravity.jsonl").write_text("not json\n")
+    assert main(["detect", str(copy), "--out", str(tmp_path / "r.jsonl")]) == 0
+    assert "gravity.jsonl: ignored" in " ".join(capsys.readouterr().err.split())

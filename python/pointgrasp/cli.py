@@ -10,7 +10,6 @@ glove on a pty), ``run`` (camera → intent → glove), ``demo`` (what
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -91,35 +90,22 @@ def _label_image(result: Any, shape: tuple[int, ...]) -> Any:
     return img.reshape(shape[:2])
 
 
-def _dataset_gravity(root: Path) -> dict[str, list[float]]:
-    """Per-frame camera-frame gravity, from a synthetic dataset's ground truth
-    or a recorded ``gravity.jsonl`` ({"frame": stem, "gravity": [x, y, z]})."""
-    out: dict[str, list[float]] = {}
-    gl = root / "gravity.jsonl"
-    if gl.is_file():
-        for line in gl.read_text().splitlines():
-            if line.strip():
-                d = json.loads(line)
-                out[str(d["frame"])] = d["gravity"]
-        return out
-    gt = root / "groundtruth.json"
-    if gt.is_file():
-        try:
-            data = json.loads(gt.read_text())
-            for fr in data.get("frames", []):
-                # docs/dataset.md: down_cam is the unit vector along gravity.
-                g = fr.get("down_cam") or fr.get("gravity_down") or fr.get("gravity")
-                if g is not None:
-                    out[str(fr.get("stem", fr.get("frame")))] = g
-        except (ValueError, KeyError, TypeError):
-            return {}
-    return out
+def _dataset_gravity(root: Path, console: Any = None) -> dict[str, Any]:
+    """Per-frame camera-frame gravity (unit, down) of a dataset: what ``pointgrasp run``
+    reads for it too (:class:`~pointgrasp.sources.DatasetSource`), ``groundtruth.json``
+    first, then ``gravity.jsonl``; a malformed file is ignored with a note."""
+    from pointgrasp.sources import dataset_gravity
+
+    gravity, notes = dataset_gravity(root)
+    for note in notes:
+        if console is not None:
+            console.print(f"[yellow]note:[/] {escape(note)}")
+    return dict(gravity)
 
 
 def _run_detect(args: argparse.Namespace) -> int:
     from pointgrasp.config import ConfigError, PipelineConfig
-    from pointgrasp.io import DatasetError, Intrinsics, open_dataset, write_depth_png
-    from pointgrasp.overlay import draw_overlay
+    from pointgrasp.io import DatasetError, Intrinsics, open_dataset
     from pointgrasp.pipeline import Pipeline
 
     console = _console()
@@ -130,16 +116,55 @@ def _run_detect(args: argparse.Namespace) -> int:
     except (ConfigError, DatasetError) as e:
         console.print(f"[red]error:[/] {escape(str(e))}")
         return 2
-    gravity = _dataset_gravity(ds.root) if args.gravity else {}
+    gravity = _dataset_gravity(ds.root, console) if args.gravity else {}
     pipeline = Pipeline(config)
-    for d in (args.overlays, args.masks):
-        if d:
-            d.mkdir(parents=True, exist_ok=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    failed: list[str] = []
-    n_ok = 0
     tmp = args.out.with_name(args.out.name + ".part")
-    with tmp.open("w") as out, _progress(console) as progress:
+    # Every output place is made and checked before the first frame: a bad --out
+    # found after the whole dataset was processed threw the results away.
+    try:
+        if args.out.is_dir():
+            raise IsADirectoryError(f"--out {args.out} is a directory")
+        for flag, d in (("--overlays", args.overlays), ("--masks", args.masks)):
+            if d:
+                if d.exists() and not d.is_dir():
+                    raise NotADirectoryError(f"{flag} {d} is not a directory")
+                d.mkdir(parents=True, exist_ok=True)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        out = tmp.open("w")
+    except OSError as e:
+        console.print(f"[red]error:[/] {escape(str(e))}")
+        return 2
+    failed: list[str] = []
+    try:
+        n_ok = _detect_frames(args, ds, pipeline, gravity, out, console, failed)
+    except BaseException:
+        out.close()
+        tmp.unlink(missing_ok=True)  # no half-written results left behind
+        raise
+    out.close()
+    tmp.replace(args.out)
+    console.print(
+        f"{n_ok} frames written to {args.out}"
+        + (f", {len(failed)} skipped: {', '.join(failed[:10])}" if failed else "")
+    )
+    return 0 if n_ok > 0 or len(ds) == 0 else 1
+
+
+def _detect_frames(
+    args: argparse.Namespace,
+    ds: Any,
+    pipeline: Any,
+    gravity: dict[str, Any],
+    out: Any,
+    console: Any,
+    failed: list[str],
+) -> int:
+    """Run the pipeline on every frame of ``ds`` into ``out``; returns how many."""
+    from pointgrasp.io import DatasetError, write_depth_png
+    from pointgrasp.overlay import draw_overlay
+
+    n_ok = 0
+    with _progress(console) as progress:
         task = progress.add_task("detect", total=len(ds))
         for i, stem in enumerate(ds.stems):
             progress.advance(task)
@@ -171,12 +196,7 @@ def _run_detect(args: argparse.Namespace) -> int:
                 img.save(args.overlays / f"{stem}.png")
             if args.masks:
                 write_depth_png(args.masks / f"{stem}.png", _label_image(result, frame.depth.shape))
-    tmp.replace(args.out)
-    console.print(
-        f"{n_ok} frames written to {args.out}"
-        + (f", {len(failed)} skipped: {', '.join(failed[:10])}" if failed else "")
-    )
-    return 0 if n_ok > 0 or len(ds) == 0 else 1
+    return n_ok
 
 
 # ---- assembly -----------------------------------------------------------------

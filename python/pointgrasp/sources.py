@@ -64,6 +64,7 @@ __all__ = [
     "SourceError",
     "SourceFrame",
     "UnsupportedModeError",
+    "dataset_gravity",
     "gravity_from_accel",
     "open_source",
     "rotation_from_column_major",
@@ -821,6 +822,13 @@ class _SideInfo:
     gravity: dict[str, npt.NDArray[np.float64]]
     timestamps_s: dict[str, float]
     fps: float | None
+
+
+def dataset_gravity(root: Path) -> tuple[dict[str, npt.NDArray[np.float64]], list[str]]:
+    """Per-frame gravity (unit, pointing down, camera frame) of the dataset at ``root``,
+    as :class:`DatasetSource` reads it, and notes on the side files it ignored."""
+    notes: list[str] = []
+    return _read_side_info(root, notes).gravity, notes
 
 
 def _read_side_info(root: Path, notes: list[str]) -> _SideInfo:
