@@ -98,3 +98,24 @@ def test_config_doc_lists_every_key():
         assert f"[{section.name}]" in doc, section.name
         for f in dataclasses.fields(getattr(cfg, section.name)):
             assert f"`{f.name}`" in doc, f"{section.name}.{f.name} missing from docs/config.md"
+
+
+def test_eval_refuses_results_it_cannot_score(scene, tmp_path, capsys):
+    """Malformed results gave tracebacks; one results file for a folder of scenes was
+    scored against every scene (their frame stems repeat) and gave wrong figures."""
+    import shutil
+
+    bad = tmp_path / "bad.jsonl"
+    for text, why in (("garbage\n", "not JSON"), ('{"frame": "000000"}\n', "no 'objects'")):
+        bad.write_text(text)
+        assert main(["eval", str(scene), "--results", str(bad)]) == 2
+        assert why in " ".join(capsys.readouterr().out.split())
+    two = tmp_path / "two"
+    for name in ("scene_a", "scene_b"):
+        shutil.copytree(scene, two / name)
+    res = tmp_path / "r.jsonl"
+    assert main(["detect", str(scene), "--out", str(res)]) == 0
+    assert main(["eval", str(two), "--results", str(res)]) == 2
+    assert "must be a folder" in " ".join(capsys.readouterr().out.split())
+    assert main(["eval", str(tmp_path / "nowhere"), "--results", str(res)]) == 2
+    assert main(["eval", str(scene), "--results", str(res), "--masks", str(tmp_path / "no")]) == 2

@@ -195,10 +195,10 @@ def evaluate(
     frames = {f["stem"]: f for f in gt["frames"]}
     report = Report()
     border = 10
-    for line in results.read_text().splitlines():
+    for number, line in enumerate(results.read_text().splitlines(), start=1):
         if not line.strip():
             continue
-        det = json.loads(line)
+        det = _detection_line(results, number, line)
         fr = frames.get(det["frame"])
         if fr is None:
             continue
@@ -520,14 +520,34 @@ def write_report(report: Report, summary: dict[str, Any], out: Path) -> None:
     plt.close(fig)
 
 
+class ResultsError(ValueError):
+    """A results file that is not ``pointgrasp detect`` output (names file and line)."""
+
+
+def _detection_line(path: Path, number: int, line: str) -> dict[str, Any]:
+    """One JSONL line of ``pointgrasp detect`` output, checked for what scoring reads."""
+    try:
+        det = json.loads(line)
+    except json.JSONDecodeError as e:
+        raise ResultsError(f"{path}:{number}: not JSON ({e.msg})") from e
+    if not isinstance(det, dict) or not isinstance(det.get("frame"), str):
+        raise ResultsError(f"{path}:{number}: no 'frame' (not `pointgrasp detect` output)")
+    if not isinstance(det.get("objects"), list):
+        raise ResultsError(f"{path}:{number}: no 'objects' list (not `pointgrasp detect` output)")
+    return det
+
+
 def _datasets(root: Path) -> list[Path]:
     if (root / "groundtruth.json").is_file():
         return [root]
+    if not root.is_dir():
+        return []
     return sorted(p for p in root.iterdir() if (p / "groundtruth.json").is_file())
 
 
 def _run(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
 
     console = Console()
     roots = _datasets(args.dataset)
@@ -537,6 +557,16 @@ def _run(args: argparse.Namespace) -> int:
         )
         return 2
     results = args.results
+    if results.is_file() and len(roots) > 1:
+        # Frame stems repeat in every scene: one file would be scored against all.
+        console.print(
+            f"[red]error:[/] {args.dataset} holds {len(roots)} scenes: --results must be a "
+            f"folder of <scene>.jsonl, not one file"
+        )
+        return 2
+    if args.masks and not args.masks.is_dir():
+        console.print(f"[red]error:[/] --masks {args.masks}: no such folder")
+        return 2
     reports = []
     for root in roots:
         res = results if results.is_file() else results / f"{root.name}.jsonl"
@@ -546,7 +576,11 @@ def _run(args: argparse.Namespace) -> int:
         masks = None
         if args.masks:
             masks = args.masks / root.name if (args.masks / root.name).is_dir() else args.masks
-        reports.append(evaluate(root, res, min_visible_px=args.min_visible_px, masks=masks))
+        try:
+            reports.append(evaluate(root, res, min_visible_px=args.min_visible_px, masks=masks))
+        except ResultsError as e:
+            console.print(f"[red]error:[/] {escape(str(e))}")
+            return 2
     report = merge(reports)
     summary = report.summary()
     print_report(summary, console)
