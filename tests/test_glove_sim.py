@@ -574,6 +574,21 @@ def test_cli_registers_glove_sim(capsys: pytest.CaptureFixture[str], tmp_path: P
         parser.parse_args(["glove-sim", "--corrupt", "2"])
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--status-hz", "0"],  # was "bad configuration: float division by zero"
+        ["--duration-s", "nan"],  # exited at once with 0
+        ["--duration-s", "-1"],
+        ["--boot-ms", "-5"],  # booted "at -0.005 s"
+    ],
+)
+def test_cli_rejects_meaningless_numbers(bad: list[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["glove-sim", *bad])
+    assert exit_info.value.code == 2
+
+
 def test_cli_main_rejects_bad_config(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["glove-sim", "--watchdog-ms", "0", "--duration-s", "0"]) == 2
     assert "bad configuration" in capsys.readouterr().err

@@ -266,6 +266,18 @@ def test_ctrl_c_during_a_run_exits_130(monkeypatch, capsys) -> None:
     assert "interrupted" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "args", [["--max-frames", "0"], ["--max-frames", "-1"], ["--threads", "1000"]]
+)
+def test_meaningless_counts_are_usage_errors(args, monkeypatch) -> None:
+    """--max-frames 0 processed a frame; --threads past the core's limit exited 1."""
+    opened = []
+    monkeypatch.setattr(run, "_open_glove", lambda *a, **k: opened.append(a))
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--source", "synthetic", "--glove", "sim", *args])
+    assert exit_info.value.code == 2 and not opened
+
+
 def test_demo_checks_its_arguments_before_rendering(tmp_path, capsys) -> None:
     out = tmp_path / "demo"
     assert main(["demo", "--dwell", "-1", "--out", str(out)]) == 2

@@ -555,13 +555,24 @@ def _positive_int(text: str) -> int:
     return n
 
 
+def _frame_count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a frame count >= 1, got {text!r}")
+    return n
+
+
 def _set_threads(n: int) -> None:
     import pointgrasp
 
     try:
         pointgrasp.set_num_threads(n)
     except ValueError as e:  # more than four threads per core
-        raise SystemExit(f"error: --threads: {e}") from None
+        print(f"error: --threads: {e}", file=sys.stderr)
+        raise SystemExit(2) from None  # a usage error, as argparse's
 
 
 def _check_writable(path: Path, flag: str) -> None:
@@ -779,7 +790,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="play recordings at their frame rate (default: live sources only)",
     )
-    p.add_argument("--max-frames", type=int)
+    p.add_argument("--max-frames", type=_frame_count, help="stop after this many frames")
     p.add_argument("--print-events", action="store_true", help="echo events to stdout")
     p.add_argument(
         "--threads",

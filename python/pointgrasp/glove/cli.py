@@ -10,6 +10,7 @@ serial tool, at the printed path.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -29,6 +30,27 @@ def _probability(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"probability must be in [0, 1], got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds >= 0, got {text}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
     return value
 
 
@@ -65,7 +87,7 @@ def add_parser(subparsers: Any) -> None:
         help="CLOSE_TIMEOUT fault if closing takes longer",
     )
     parser.add_argument(
-        "--status-hz", type=float, default=1.0 / defaults.status_period_s, help="STATUS rate"
+        "--status-hz", type=_positive, default=1.0 / defaults.status_period_s, help="STATUS rate"
     )
     parser.add_argument(
         "--speed",
@@ -80,7 +102,10 @@ def add_parser(subparsers: Any) -> None:
         help="flexion position where the fingers touch the object, or 'none' for an empty hand",
     )
     parser.add_argument(
-        "--boot-ms", type=int, default=round(defaults.boot_time_s * 1000), help="boot time"
+        "--boot-ms",
+        type=_non_negative_int,
+        default=round(defaults.boot_time_s * 1000),
+        help="boot time",
     )
     parser.add_argument(
         "--link",
@@ -96,7 +121,10 @@ def add_parser(subparsers: Any) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the corruption RNG")
     parser.add_argument(
-        "--duration-s", type=float, default=None, help="exit after this long (default: run on)"
+        "--duration-s",
+        type=_seconds,
+        default=None,
+        help="exit after this long (default: run on)",
     )
     parser.add_argument(
         "--quiet", action="store_true", help="do not print the glove's state changes"
