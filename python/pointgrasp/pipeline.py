@@ -151,7 +151,7 @@ def cluster_radius(eps_m: float, spacing_factor: float, stride: int, fx: float, 
 #: ``Pipeline._table_is_undercut``).
 UNDERCUT_FRACTION = 0.05
 UNDERCUT_DEPTH_M = 0.03
-UNDERCUT_INSET_M = 0.02
+UNDERCUT_INSET_M = 0.04
 
 
 @dataclass
@@ -488,10 +488,13 @@ class Pipeline:
         instead cut through the real table a few degrees off: a strip of it becomes the
         "table", the part rising above it phantom objects, and the part sinking below it
         this test. Counted: points under the plane by more than the objects' noise floor
-        and at most ``UNDERCUT_DEPTH_M``, at least ``UNDERCUT_INSET_M`` inside the
-        outline (the front face of a table's edge is under its top, at the outline).
+        and at most ``UNDERCUT_DEPTH_M`` (3 cm), at least ``UNDERCUT_INSET_M`` (4 cm)
+        inside the outline. Surfaces at a table's edge (its front face, a wall or a
+        screen leaning behind it) are under the top only near the outline: within
+        3 cm of depth, 4 cm inside means leaning more than 53 degrees under the top.
         A true table has next to none; every misled plane of the tests had a fifth of
-        its inliers' count or more.
+        its inliers' count or more (a 2 cm inset also counted 18 % for a surface
+        leaning 45 degrees behind a table's far edge).
         """
         cfg = self.config
         flipped = -np.asarray(plane, dtype=np.float64)
