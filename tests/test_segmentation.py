@@ -317,3 +317,28 @@ def test_a_segmenter_whose_output_is_not_one_0_1_label_per_point_is_an_error(
         pipeline.process(
             mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
         )
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("yaw_deg", [0, 35, 90])
+def test_a_handle_lying_flat_is_measured_across_its_width(seed, yaw_deg):
+    """A flat handle 14 mm across and 40 mm long, 0.3 mm of noise: its 3-D minor
+    axis is the table normal, whose horizontal remainder is noise, and the point
+    "closest in angle" to it could sit next to the centroid: widths of 6.6, 9.8 and
+    25.4 mm came out. The footprint's minor axis and the farthest point of the cone
+    around it measure the width."""
+    from pointgrasp.pipeline import handle_grasp
+
+    rng = np.random.default_rng(seed)
+    table = np.array([0.0, 0.0, -1.0, 0.5])  # camera 0.5 m above, looking down +z
+    k = 2000
+    across, along = rng.uniform(-0.007, 0.007, k), rng.uniform(-0.02, 0.02, k)
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    x, y = c * across - s * along, s * across + c * along
+    pts = np.stack([x, y, 0.45 + rng.normal(0, 3e-4, k)], axis=1).astype(np.float32)
+    out = handle_grasp(pts, np.ones(k, dtype=bool), table, eps_m=0.01, min_points=5)
+    assert out is not None
+    points, _, width, _ = out
+    assert abs(width - 0.014) < 0.0015, width
+    axis = (points[1] - points[0]) / width
+    assert abs(axis @ np.array([c, s, 0.0])) > np.cos(np.radians(20.0)), axis  # across

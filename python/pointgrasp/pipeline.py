@@ -28,6 +28,7 @@ same result.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -205,13 +206,27 @@ def _unit(v: F64) -> F64:
 FOOTPRINT_TRIM = 0.004
 
 
+#: Half-angle of the cone around the handle's minor axis in which
+#: :func:`handle_grasp` takes its first contact (the farthest point in it). Within
+#: 20 degrees a point is at most tan(20 deg) = 0.36 of its distance across the
+#: handle along it, so the contact stays on the handle's side.
+HANDLE_CONTACT_CONE_DEG = 20.0
+
+
 def handle_grasp(
     points: F32, handle_mask: npt.NDArray[np.bool_], plane: F64, *, eps_m: float, min_points: int
 ) -> tuple[F64, F64, float, int] | None:
-    """The paper's handle rule: DBSCAN-denoised handle points → PCA → the
-    point whose vector from the handle centroid makes the smallest angle with
-    the minor axis (taken parallel to the table), and its mirror about the
-    centroid, snapped to the nearest handle point. Both are then moved along
+    """The paper's handle rule: DBSCAN-denoised handle points → PCA → a
+    point along the minor axis from the handle centroid, and its mirror about the
+    centroid, snapped to the nearest handle point. The minor axis is that of the
+    handle's footprint on the table, and the point the farthest within
+    ``HANDLE_CONTACT_CONE_DEG`` of it (the paper's "smallest angle" picked points
+    next to the centroid on dense clouds, and the 3-D minor axis of a handle lying
+    flat is the table normal). Against the true handle width, on the true handle
+    points: 6 procedural handle objects x 10 views, RMSE 2.14 -> 0.25 cm; 9 YCB
+    handle objects x 10 views, median error 7.7 -> 1.6 mm, 90th percentile 21.8 ->
+    10.5 mm, RMSE 1.38 -> 1.57 cm (from the drill, 26 -> 42 mm; the other eight
+    improve), by ``experiments/handle_width.py``. Both are then moved along
     the table normal to the centroid's height, so the grasp runs parallel to the
     table like every other: the snapped points may lie at different heights on a
     handle (a mug's loop), which tilted the axis (|axis . n| 0.47 at the 90th
@@ -228,22 +243,34 @@ def handle_grasp(
     largest = np.bincount(labels[labels >= 0]).argmax()
     hp = np.ascontiguousarray(hp[labels == largest])
     try:
-        centroid, _, axes = g.pca(hp)
+        centroid, _, _ = g.pca(hp)
     except DegenerateInputError:
         return None
     n = _unit(plane[:3])
-    minor = axes[2] - n * float(axes[2] @ n)  # parallel to the table
-    if np.linalg.norm(minor) < 1e-6:
-        minor = axes[1] - n * float(axes[1] @ n)
-    minor = _unit(minor)
     vec = hp.astype(np.float64) - centroid
-    norms = np.linalg.norm(vec, axis=1)
+    # The minor axis of the handle's footprint on the table: the grasp runs parallel
+    # to the table, and on a handle lying flat the 3-D minor axis is the table normal,
+    # whose leftover horizontal part is noise (a random direction).
+    u = _unit(np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
+    v = np.cross(n, u)
+    footprint = np.stack([vec @ u, vec @ v], axis=1)
+    _, eig = np.linalg.eigh(footprint.T @ footprint)  # ascending eigenvalues
+    minor = _unit(eig[0, 0] * u + eig[1, 0] * v)
+    flat = vec - np.outer(vec @ n, n)
+    norms = np.linalg.norm(flat, axis=1)
     ok = norms > 1e-6
     if not ok.any():
         return None
     cos = np.full(len(hp), -2.0)
-    cos[ok] = np.abs(vec[ok] @ minor) / norms[ok]
-    p0 = hp[int(np.argmax(cos))].astype(np.float64)
+    cos[ok] = np.abs(flat[ok] @ minor) / norms[ok]
+    # The paper's point "closest in angle to the minor axis" is ill-posed on a dense
+    # cloud: many points lie on that line, 1 mm from the centroid as well as on the
+    # handle's side. The contact is the farthest point of the cone around the axis.
+    cone = np.flatnonzero(cos >= math.cos(math.radians(HANDLE_CONTACT_CONE_DEG)))
+    if len(cone):
+        p0 = hp[cone[int(np.argmax(norms[cone]))]].astype(np.float64)
+    else:
+        p0 = hp[int(np.argmax(cos))].astype(np.float64)
     mirror = 2 * centroid - p0
     p1 = hp[int(np.argmin(np.linalg.norm(hp - mirror, axis=1)))].astype(np.float64)
     points = np.stack([p0, p1])
