@@ -524,13 +524,25 @@ class Pipeline:
         leaning 45 degrees behind a table's far edge).
         """
         cfg = self.config
+        limit = UNDERCUT_FRACTION * len(inliers) * stride_p
+        # A superset first, cheaply: under the plane by more than the plain floor (the
+        # noise floor only raises it) and within the band. On a true table it is about
+        # empty, and the hull and crop below are skipped.
+        normal = np.asarray(plane[:3], dtype=np.float64)
+        scale_n = float(np.linalg.norm(normal))
+        heights = (pts @ (normal / scale_n)) + plane[3] / scale_n
+        maybe = np.flatnonzero(
+            (heights < -cfg.prism.min_height_m) & (heights >= -UNDERCUT_DEPTH_M - 1e-6)
+        )
+        if len(maybe) <= limit:
+            return False
         flipped = -np.asarray(plane, dtype=np.float64)
         try:
             polygon, _, _ = g.plane_hull(plane_pts, flipped, inliers)
         except DegenerateInputError:
             return False
         below = g.prism_crop(
-            pts,
+            np.ascontiguousarray(pts[maybe]),
             flipped,
             polygon,
             min_height=cfg.prism.min_height_m,
@@ -539,7 +551,7 @@ class Pipeline:
             noise_sigmas=cfg.prism.noise_sigmas,
             sigma_per_m2=scale.sigma_per_m2,
         )
-        return len(below) > UNDERCUT_FRACTION * len(inliers) * stride_p
+        return len(below) > limit
 
     def _objects(
         self,
