@@ -412,9 +412,7 @@ class Pipeline:
             sigma_per_m2=scale.sigma_per_m2,
         )
         t = lap("crop", t)
-        if prior is not None and self._table_is_undercut(
-            pts, plane, plane_pts, inliers, stride_p, scale
-        ):
+        if prior is not None and self._table_is_undercut(plane, plane_pts, inliers, scale):
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return empty
         objects: list[ObjectResult] = []
@@ -501,11 +499,9 @@ class Pipeline:
 
     def _table_is_undercut(
         self,
-        pts: F32,
         plane: F64,
         plane_pts: F32,
         inliers: npt.NDArray[np.uint32],
-        stride_p: int,
         scale: CameraScale,
     ) -> bool:
         """Whether many points lie just under the plane, well inside its outline.
@@ -524,16 +520,21 @@ class Pipeline:
         leaning 45 degrees behind a table's far edge).
         """
         cfg = self.config
-        limit = UNDERCUT_FRACTION * len(inliers) * stride_p
-        # A superset first, cheaply: under the plane by more than the plain floor (the
-        # noise floor only raises it) and within the band. On a true table it is about
-        # empty, and the hull and crop below are skipped.
+        # On the plane's own samples (every sample_stride-th coarse point), against its
+        # inliers among them: a quarter of the work, and the shares separate by far.
+        pts = plane_pts
+        limit = UNDERCUT_FRACTION * len(inliers)
+        # A superset first, cheaply: under the plane by more than nine tenths of the
+        # crop's floor (max(min height, k z^2)) and within the band. On a true table it
+        # is about empty, and the hull and crop below are skipped.
         normal = np.asarray(plane[:3], dtype=np.float64)
         scale_n = float(np.linalg.norm(normal))
         heights = (pts @ (normal / scale_n)) + plane[3] / scale_n
-        maybe = np.flatnonzero(
-            (heights < -cfg.prism.min_height_m) & (heights >= -UNDERCUT_DEPTH_M - 1e-6)
+        z = pts[:, 2].astype(np.float64)
+        floor = np.maximum(
+            cfg.prism.min_height_m, cfg.prism.noise_sigmas * scale.sigma_per_m2 * z * z
         )
+        maybe = np.flatnonzero((heights < -0.9 * floor) & (heights >= -UNDERCUT_DEPTH_M - 1e-6))
         if len(maybe) <= limit:
             return False
         flipped = -np.asarray(plane, dtype=np.float64)
