@@ -247,16 +247,13 @@ def handle_grasp(
     except DegenerateInputError:
         return None
     n = _unit(plane[:3])
-    vec = hp.astype(np.float64) - centroid
-    # The minor axis of the handle's footprint on the table: the grasp runs parallel
-    # to the table, and on a handle lying flat the 3-D minor axis is the table normal,
-    # whose leftover horizontal part is noise (a random direction).
-    u = _unit(np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
-    v = np.cross(n, u)
-    footprint = np.stack([vec @ u, vec @ v], axis=1)
-    _, eig = np.linalg.eigh(footprint.T @ footprint)  # ascending eigenvalues
-    minor = _unit(eig[0, 0] * u + eig[1, 0] * v)
-    flat = vec - np.outer(vec @ n, n)
+    # The handle's footprint on the table, in the plane basis the hull uses: the grasp
+    # runs parallel to the table, and on a handle lying flat the 3-D minor axis is the
+    # table normal, whose leftover horizontal part is noise (a random direction).
+    flat = g.plane_coordinates(hp, plane)
+    flat -= flat.mean(axis=0)  # the centroid's projection (the projection is affine)
+    _, eig = np.linalg.eigh(flat.T @ flat)  # ascending eigenvalues
+    minor = eig[:, 0]
     norms = np.linalg.norm(flat, axis=1)
     ok = norms > 1e-6
     if not ok.any():
@@ -522,28 +519,13 @@ class Pipeline:
         cfg = self.config
         # On the plane's own samples (every sample_stride-th coarse point), against its
         # inliers among them: a quarter of the work, and the shares separate by far.
-        pts = plane_pts
-        limit = UNDERCUT_FRACTION * len(inliers)
-        # A superset first, cheaply: under the plane by more than nine tenths of the
-        # crop's floor (max(min height, k z^2)) and within the band. On a true table it
-        # is about empty, and the hull and crop below are skipped.
-        normal = np.asarray(plane[:3], dtype=np.float64)
-        scale_n = float(np.linalg.norm(normal))
-        heights = (pts @ (normal / scale_n)) + plane[3] / scale_n
-        z = pts[:, 2].astype(np.float64)
-        floor = np.maximum(
-            cfg.prism.min_height_m, cfg.prism.noise_sigmas * scale.sigma_per_m2 * z * z
-        )
-        maybe = np.flatnonzero((heights < -0.9 * floor) & (heights >= -UNDERCUT_DEPTH_M - 1e-6))
-        if len(maybe) <= limit:
-            return False
         flipped = -np.asarray(plane, dtype=np.float64)
         try:
             polygon, _, _ = g.plane_hull(plane_pts, flipped, inliers)
         except DegenerateInputError:
             return False
         below = g.prism_crop(
-            np.ascontiguousarray(pts[maybe]),
+            plane_pts,
             flipped,
             polygon,
             min_height=cfg.prism.min_height_m,
@@ -552,7 +534,7 @@ class Pipeline:
             noise_sigmas=cfg.prism.noise_sigmas,
             sigma_per_m2=scale.sigma_per_m2,
         )
-        return len(below) > limit
+        return len(below) > UNDERCUT_FRACTION * len(inliers)
 
     def _objects(
         self,
@@ -564,8 +546,8 @@ class Pipeline:
         cfg = self.config
         masks: list[npt.NDArray[np.integer] | None] = [None] * len(clouds)
         if self.segmenter is not None and cfg.handle.mode == "auto" and clouds:
-            masks = list(self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds]))
-            masks = list(_checked_masks(masks, [len(c) for c, _ in clouds]))
+            labels = self.segmenter.segment([ObjectCloud(c, plane) for c, _ in clouds])
+            masks = list(_checked_masks(list(labels), [len(c) for c, _ in clouds]))
         results: list[ObjectResult] = []
         rejected: list[RejectedCluster] = []
         grasp_options = self._grasp_options(scale)
@@ -604,15 +586,13 @@ class Pipeline:
             return RejectedCluster(why, obj.mean(axis=0, dtype=np.float64), len(obj), truncated)
         box = OrientedBox(m["box"]["center"], m["box"]["extent"], m["box"]["rotation"])
         centroid = m["centroid"]
-        parts = None
-        if part_mask is not None and len(part_mask) == len(obj):
-            parts = np.asarray(part_mask).astype(np.uint8)
+        # A part mask is one 0/1 label per point of ``obj`` (_checked_masks).
+        parts = part_mask
         if part_mask is not None:
-            hm = np.asarray(part_mask).astype(bool)
+            hm = part_mask.astype(bool)
             if (
                 hm.sum() >= cfg.handle.min_handle_points
                 and hm.mean() >= cfg.handle.min_handle_fraction
-                and len(hm) == len(obj)
             ):
                 hg = handle_grasp(
                     obj,

@@ -545,24 +545,24 @@ def _intent_config(args: argparse.Namespace) -> Any:
     return replace(IntentConfig(), dwell_s=args.dwell, reach_m=args.reach)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if not 1 <= n <= 1024:
-        raise argparse.ArgumentTypeError(f"expected an integer in 1..1024, got {text!r}")
-    return n
+def _int_at_least_1(upper: int | None) -> Any:
+    """An argparse type: an integer in ``1..upper`` (no upper bound for None)."""
+    span = f"in 1..{upper}" if upper is not None else ">= 1"
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = 0
+        if n < 1 or (upper is not None and n > upper):
+            raise argparse.ArgumentTypeError(f"expected an integer {span}, got {text!r}")
+        return n
+
+    return parse
 
 
-def _frame_count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a frame count >= 1, got {text!r}")
-    return n
+_positive_int = _int_at_least_1(1024)
+_frame_count = _int_at_least_1(None)
 
 
 def _set_threads(n: int) -> None:
