@@ -119,3 +119,45 @@ def test_eval_refuses_results_it_cannot_score(scene, tmp_path, capsys):
     assert "must be a folder" in " ".join(capsys.readouterr().out.split())
     assert main(["eval", str(tmp_path / "nowhere"), "--results", str(res)]) == 2
     assert main(["eval", str(scene), "--results", str(res), "--masks", str(tmp_path / "no")]) == 2
+
+
+@pytest.mark.parametrize("name", ["hammer", "fork", "box"])
+def test_a_grasp_across_the_true_footprint_scores_no_width_error(name, tmp_path):
+    """The true width is the mesh's own cross-section, for procedural objects too (rebuilt
+    from their recorded params): a hammer's footprint hull is 8 cm across where its
+    handle is 3 cm."""
+    from pointgrasp import synth
+    from pointgrasp.evaluate import evaluate
+    from pointgrasp.io import Intrinsics
+    from pointgrasp.synth import meshes
+    from pointgrasp.synth.scene import _place
+
+    model = meshes.make_procedural(name, np.random.default_rng(3))
+    pose, _ = _place(model, np.eye(3), 0.4, (0.0, 0.0))
+    camera = synth.static_camera(synth.look_at([0.0, -0.25, 0.35], [0, 0, 0]), target_instance=1)
+    folder = synth.write_scene(
+        tmp_path / name,
+        synth.scene_from_objects([(model, pose)]),
+        camera,
+        intrinsics=Intrinsics.d435(),
+        sensor=synth.D435Config(),
+        noise=False,
+    )
+    frame = json.loads((folder / "groundtruth.json").read_text())["frames"][0]
+    fp = frame["objects"][0]["footprint"]  # camera frame
+    centre, axis, width = np.array(fp["centre_m"]), np.array(fp["axes"][1]), fp["width_m"][1]
+    centroid = centre - 0.5 * fp["height_m"] * np.array(frame["down_cam"])
+    detection = {
+        "id": 0,
+        "centroid": centroid.tolist(),
+        "grasp_points": [(centre - axis * width / 2).tolist(), (centre + axis * width / 2).tolist()],
+        "axis": axis.tolist(),
+        "width": width,
+        "mode": "body",
+        "shape": "box",
+        "n_points": 1000,
+    }
+    results = folder / "det.jsonl"
+    results.write_text(json.dumps({"frame": "000000", "objects": [detection]}) + "\n")
+    (match,) = evaluate(folder, results, min_visible_px=1).matches
+    assert match.true_width_m == pytest.approx(width, abs=5e-4)

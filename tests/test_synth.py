@@ -281,7 +281,7 @@ YCB_HANDLES = {
     "032_knife": (0.449, 0.090, 0.016),
     "035_power_drill": (0.243, 0.117, 0.044),
     "043_phillips_screwdriver": (0.855, 0.117, 0.033),
-    "048_hammer": (0.659, 0.288, 0.032),
+    "048_hammer": (0.640, 0.282, 0.034),
 }
 
 
@@ -302,6 +302,32 @@ def test_ycb_handle_labels_are_pinned(ycb_root: str) -> None:
     mug = synth.load_ycb("025_mug", ycb_root).mesh
     c = mug.triangle_centroids()[mug.part_labels == synth.HANDLE]
     assert (np.hypot(c[:, 0] + 0.0207, c[:, 1] - 0.0173) > 0.0415).all()
+
+
+def test_each_ycb_handle_is_one_piece_of_its_mesh(ycb_root: str) -> None:
+    """A handle is one connected surface: a rule that also catches a separate piece (the
+    hammer's claw tip, 6 cm from its handle) labels pixels on the steel head as handle."""
+    for name in YCB_HANDLES:
+        mesh = synth.load_ycb(name, ycb_root).mesh
+        handle = np.flatnonzero(mesh.part_labels == synth.HANDLE)
+        tris = mesh.triangles[handle].astype(np.int64)
+        parent = np.arange(len(mesh.vertices_m))
+
+        def root(a: int) -> int:
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = int(parent[a])
+            return a
+
+        for a, b, c in tris:
+            ra = root(int(a))
+            parent[root(int(b))] = ra
+            parent[root(int(c))] = ra
+        roots = np.array([root(int(t[0])) for t in tris])
+        area = mesh.triangle_areas()[handle]
+        per_piece = np.bincount(np.unique(roots, return_inverse=True)[1], weights=area)
+        # Scanning crumbs of a few square millimetres are allowed.
+        assert per_piece.sum() - per_piece.max() < 1e-4, (name, np.sort(per_piece)[::-1][:3])
 
 
 def _handle_distance(obj: sc.PlacedObject, points_world: np.ndarray) -> np.ndarray:

@@ -10,10 +10,11 @@ Fig. 6):
 - recall: matched / ground-truth objects with at least ``min_visible_px`` depth pixels
   that are not cut by the image border; precision: matched / detections;
 - grasp-width error: predicted width minus the true width *along the predicted axis
-  through the predicted grasp centre*: for YCB meshes the extent of the mesh's
-  cross-section by the vertical plane along that line (a banana's local thickness);
-  for procedural objects the chord of the footprint (convex hull of the vertical
-  projection), exact for their convex shapes — RMSE, mean and std, in cm;
+  through the predicted grasp centre*: the extent of the object mesh's cross-section
+  by the vertical plane along that line (a banana's or a hammer handle's local
+  thickness; YCB meshes from ``../shared/ycb``, procedural ones rebuilt from the
+  recorded ``params``), or, when the mesh cannot be had, the chord of the footprint
+  (convex hull of the vertical projection) — RMSE, mean and std, in cm;
 - grasp-point distance to the true surface: horizontal distance of each grasp point to
   the footprint boundary, cm;
 - axis angle to the table: asin |axis · n|, degrees.
@@ -293,23 +294,45 @@ def _match(
 _MESHES: dict[str, Any] = {}
 
 
+def _object_mesh(static: dict[str, Any]) -> Any:
+    """The object's mesh in its own frame, cached: a YCB mesh by name, a procedural
+    one rebuilt by its constructor from the recorded ``params`` (every geometric
+    dimension is there; rounded to 1 µm in the file); None when neither works."""
+    source, name = static.get("source"), str(static["name"])
+    if source == "ycb":
+        key = name
+    elif source == "procedural":
+        key = json.dumps([name, static.get("params", {})], sort_keys=True)
+    else:
+        return None
+    if key not in _MESHES:
+        try:
+            if source == "ycb":
+                from pointgrasp.synth import load_ycb
+
+                _MESHES[key] = load_ycb(name).mesh
+            else:
+                from pointgrasp.synth import meshes
+
+                build = getattr(meshes, name, None)
+                names = (*meshes.PROCEDURAL_SIMPLE, *meshes.PROCEDURAL_HANDLE)
+                _MESHES[key] = (
+                    build(**static.get("params", {})).mesh
+                    if callable(build) and name in names
+                    else None
+                )
+        except (ValueError, OSError, TypeError):
+            _MESHES[key] = None
+    return _MESHES[key]
+
+
 def _world_mesh(
     static: dict[str, Any],
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]] | None:
-    """A YCB object's mesh in the world frame (cached per name); None for
-    procedural objects (convex footprints: the hull chord is exact) or when the
-    mesh does not land on the recorded footprint."""
-    if static.get("source") != "ycb":
-        return None
-    name = str(static["name"])
-    if name not in _MESHES:
-        try:
-            from pointgrasp.synth import load_ycb
-
-            _MESHES[name] = load_ycb(name).mesh
-        except (ValueError, OSError):
-            _MESHES[name] = None
-    m = _MESHES[name]
+    """The object's mesh in the world frame; None when it cannot be had (a YCB mesh
+    not on this machine, an unknown source) or does not land on the recorded
+    footprint (then the footprint hull's chord is the fallback)."""
+    m = _object_mesh(static)
     if m is None:
         return None
     wfo = np.asarray(static["world_from_object"], dtype=np.float64)
@@ -337,8 +360,8 @@ def _score(
     axis_xy = axis_w[:2] / max(float(np.linalg.norm(axis_w[:2])), 1e-12)
     mesh = _world_mesh(static)
     if mesh is not None:
-        # The mesh's own cross-section along the grasp line: right for a banana,
-        # whose footprint hull is much wider than the banana.
+        # The mesh's own cross-section along the grasp line: right for a banana
+        # or a hammer, whose footprint hulls are much wider than they are.
         from pointgrasp.synth.geometry import _slice_extent
 
         true_w = _slice_extent(mesh[0], mesh[1], centre_w[:2], axis_xy)

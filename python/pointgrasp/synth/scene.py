@@ -1001,8 +1001,8 @@ def render_frame(
 
 def _footprint_hull_world(o: Any) -> list[list[float]]:
     """Convex hull (counter-clockwise, world xy) of the object's vertical
-    projection: ``pointgrasp eval`` measures the true width along any predicted
-    axis as this polygon's chord."""
+    projection: ``pointgrasp eval`` checks the rebuilt mesh against it, and takes
+    its chord as the true width when the mesh cannot be had."""
     from pointgrasp.geometry import convex_hull_2d
 
     v = np.asarray(o.model.mesh.vertices_m, dtype=np.float64)
