@@ -150,7 +150,10 @@ def test_a_grasp_across_the_true_footprint_scores_no_width_error(name, tmp_path)
     detection = {
         "id": 0,
         "centroid": centroid.tolist(),
-        "grasp_points": [(centre - axis * width / 2).tolist(), (centre + axis * width / 2).tolist()],
+        "grasp_points": [
+            (centre - axis * width / 2).tolist(),
+            (centre + axis * width / 2).tolist(),
+        ],
         "axis": axis.tolist(),
         "width": width,
         "mode": "body",

@@ -304,6 +304,14 @@ def test_ycb_handle_labels_are_pinned(ycb_root: str) -> None:
     assert (np.hypot(c[:, 0] + 0.0207, c[:, 1] - 0.0173) > 0.0415).all()
 
 
+def _root(parent: np.ndarray, a: int) -> int:
+    """Union-find root of ``a``, halving the path."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = int(parent[a])
+    return a
+
+
 def test_each_ycb_handle_is_one_piece_of_its_mesh(ycb_root: str) -> None:
     """A handle is one connected surface: a rule that also catches a separate piece (the
     hammer's claw tip, 6 cm from its handle) labels pixels on the steel head as handle."""
@@ -312,18 +320,11 @@ def test_each_ycb_handle_is_one_piece_of_its_mesh(ycb_root: str) -> None:
         handle = np.flatnonzero(mesh.part_labels == synth.HANDLE)
         tris = mesh.triangles[handle].astype(np.int64)
         parent = np.arange(len(mesh.vertices_m))
-
-        def root(a: int) -> int:
-            while parent[a] != a:
-                parent[a] = parent[parent[a]]
-                a = int(parent[a])
-            return a
-
         for a, b, c in tris:
-            ra = root(int(a))
-            parent[root(int(b))] = ra
-            parent[root(int(c))] = ra
-        roots = np.array([root(int(t[0])) for t in tris])
+            ra = _root(parent, int(a))
+            parent[_root(parent, int(b))] = ra
+            parent[_root(parent, int(c))] = ra
+        roots = np.array([_root(parent, int(t[0])) for t in tris])
         area = mesh.triangle_areas()[handle]
         per_piece = np.bincount(np.unique(roots, return_inverse=True)[1], weights=area)
         # Scanning crumbs of a few square millimetres are allowed.
