@@ -6,6 +6,7 @@ with the same generator (``benches/synthetic_frame.py``).
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -35,3 +36,19 @@ def noisy_frame() -> synthetic_frame.Frame:
 def rng() -> np.random.Generator:
     """A freshly seeded generator, so every test sees the same numbers."""
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="module")
+def ycb_root() -> str:
+    """The YCB meshes' folder (``../shared/ycb`` or ``POINTGRASP_YCB_DIR``): a test
+    that needs them skips without them, except under CI, where that fails."""
+    from pointgrasp import synth
+
+    root = synth.ycb_dir()
+    if not (root / "objects.json").is_file():
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(
+                f"YCB meshes missing at {root}: CI=true requires them (set POINTGRASP_YCB_DIR)"
+            )
+        pytest.skip(f"YCB meshes not found at {root}; set POINTGRASP_YCB_DIR to run these tests")
+    return str(root)

@@ -121,6 +121,34 @@ def test_eval_refuses_results_it_cannot_score(scene, tmp_path, capsys):
     assert main(["eval", str(scene), "--results", str(res), "--masks", str(tmp_path / "no")]) == 2
 
 
+def test_eval_scores_the_scenes_dataset_json_lists(scene, tmp_path, capsys):
+    """A folder with a dataset.json is scored by its index: a stray scene folder
+    beside the dataset (an older run's) is not read as part of it."""
+    import shutil
+
+    from pointgrasp.evaluate import _datasets
+
+    ds = tmp_path / "ds"
+    shutil.copytree(scene.parent, ds)
+    shutil.copytree(ds / scene.name, ds / "scene_0009")  # stale, not in dataset.json
+    res = tmp_path / "res"
+    res.mkdir()
+    assert main(["detect", str(ds / scene.name), "--out", str(res / f"{scene.name}.jsonl")]) == 0
+    assert [p.name for p in _datasets(ds)] == [scene.name]
+    assert main(["eval", str(ds), "--results", str(res)]) == 0
+    capsys.readouterr()
+    # A listed scene that is missing is an error, not silently skipped.
+    index = json.loads((ds / "dataset.json").read_text())
+    (ds / "dataset.json").write_text(json.dumps({**index, "scenes": [scene.name, "scene_0001"]}))
+    assert main(["eval", str(ds), "--results", str(res)]) == 2
+    assert "scene_0001 but it has no groundtruth.json" in " ".join(capsys.readouterr().out.split())
+    (ds / "dataset.json").write_text(json.dumps({**index, "scenes": ["../elsewhere"]}))
+    assert main(["eval", str(ds), "--results", str(res)]) == 2
+    # Without an index, every folder with a groundtruth.json is a scene.
+    (ds / "dataset.json").unlink()
+    assert [p.name for p in _datasets(ds)] == [scene.name, "scene_0009"]
+
+
 @pytest.mark.parametrize("name", ["hammer", "fork", "box"])
 def test_a_grasp_across_the_true_footprint_scores_no_width_error(name, tmp_path):
     """The true width is the mesh's own cross-section, for procedural objects too (rebuilt

@@ -24,18 +24,6 @@ from pointgrasp.synth.geometry import transform
 INTR = Intrinsics.d435(424, 240)
 
 
-@pytest.fixture(scope="module")
-def ycb_root() -> str:
-    root = synth.ycb_dir()
-    if not (root / "objects.json").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(
-                f"YCB meshes missing at {root}: CI=true requires them (set POINTGRASP_YCB_DIR)"
-            )
-        pytest.skip(f"YCB meshes not found at {root}; set POINTGRASP_YCB_DIR to run these tests")
-    return str(root)
-
-
 def _camera_points(depth_m: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     pts, pix = depth_to_points(depth_m, intr.fx, intr.fy, intr.cx, intr.cy)
     return pts.astype(np.float64), pix

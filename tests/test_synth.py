@@ -6,7 +6,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import shutil
 import struct
 from pathlib import Path
@@ -24,18 +23,6 @@ from pointgrasp.synth.cli import main as cli_main
 from pointgrasp.synth.geometry import footprint, rotation_about, transform
 
 INTR = Intrinsics.d435(424, 240)
-
-
-@pytest.fixture(scope="module")
-def ycb_root() -> str:
-    root = synth.ycb_dir()
-    if not (root / "objects.json").is_file():
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(
-                f"YCB meshes missing at {root}: CI=true requires them (set POINTGRASP_YCB_DIR)"
-            )
-        pytest.skip(f"YCB meshes not found at {root}; set POINTGRASP_YCB_DIR to run these tests")
-    return str(root)
 
 
 def _tree_digest(root: Path) -> dict[str, str]:
@@ -119,6 +106,32 @@ def test_stereo_shadow_falls_left_of_objects() -> None:
     assert right.all() and not left.any()
 
 
+def test_docs_quote_the_range_and_noise_the_code_computes() -> None:
+    # docs/dataset.md and the sensor module doc quote numbers for the
+    # generator's own intrinsics (HFOV 87 deg), recomputed here from the code.
+    from pointgrasp.synth import sensor
+
+    docs = (Path(__file__).resolve().parent.parent / "docs" / "dataset.md").read_text()
+    texts = {
+        "docs/dataset.md": " ".join(docs.split()),
+        "sensor.py": " ".join(sensor.__doc__.split()),
+    }
+    cfg = synth.D435Config()
+    expected = [
+        f"{cfg.min_range_m(Intrinsics.d435(w, h).fx):.3f} m at {w}x{h}"
+        for w, h in ((848, 480), (1280, 720), (424, 240))
+    ]
+    fx = Intrinsics.d435().fx
+    expected += [
+        f"{float(synth.axial_sigma_m(0.3, fx_px=fx)) * 1e3:.2f} mm at 0.3 m",
+        f"{float(synth.axial_sigma_m(1.0, fx_px=fx)) * 1e3:.1f} mm at 1 m",
+        f"fx = {fx:.1f} px",
+    ]
+    for where, text in texts.items():
+        for quote in expected:
+            assert quote in text, f"{where} should say {quote!r}"
+
+
 # --------------------------------------------------------------------------- ground truth
 
 
@@ -149,6 +162,23 @@ def test_procedural_footprints_are_exact_and_match_the_mesh() -> None:
         np.testing.assert_allclose(mesh_fp.width_m, exact.width_m, atol=2e-4)
         np.testing.assert_allclose(mesh_fp.centre_m, exact.centre_m, atol=2e-4)
         assert mesh_fp.height_m == pytest.approx(exact.height_m, abs=2e-4)
+
+
+def test_handle_width_counts_only_the_handle_triangles() -> None:
+    # The handle is sliced with the whole mesh's vertex array (Mesh.part keeps
+    # every vertex); at the identity pose the screwdriver's shaft vertices lie
+    # on the slice plane and must not widen the handle.
+    m = pm.make_procedural("screwdriver", np.random.default_rng(0))
+    handle = synth.scene_from_objects([(m, np.eye(4))]).objects[0].handle
+    assert handle is not None
+    assert (handle.footprint.width_m <= handle.footprint.extent_m + 1e-9).all()
+    assert handle.footprint.width_m[0] == pytest.approx(handle.length_m, abs=1e-6)
+    # A vertex on the plane that no triangle uses changes nothing.
+    box = pm.box((0.04, 0.02, 0.02)).mesh
+    v = box.vertices_m.astype(np.float64)
+    fp = footprint(v, box.triangles)
+    v_extra = np.vstack([v, [[0.5, 0.0, 0.01]]])
+    np.testing.assert_allclose(footprint(v_extra, box.triangles).width_m, fp.width_m)
 
 
 def test_frame_groundtruth_is_consistent_in_the_camera_frame() -> None:
@@ -479,6 +509,139 @@ def test_cli_writes_a_dataset_and_reports_errors(
     assert "not a D435 depth mode" in capsys.readouterr().err
 
 
+def _synth_argv(out: Path, scenes: int, seed: int, *extra: str) -> list[str]:
+    return [
+        "synth",
+        str(out),
+        "--scenes",
+        str(scenes),
+        "--seed",
+        str(seed),
+        "--objects",
+        "procedural",
+        "--frames",
+        "1",
+        "--resolution",
+        "424x240",
+        "--no-noise",
+        *extra,
+    ]
+
+
+def test_overwrite_replaces_every_scene_of_the_old_dataset(tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    assert cli_main(_synth_argv(out, 3, 1)) == 0
+    # Things the generator did not write: a scene-like folder without its
+    # ground truth, a folder of another name, a file. They must survive.
+    (out / "scene_0005").mkdir()
+    (out / "scene_0005" / "mine.txt").write_text("keep")
+    (out / "notes").mkdir()
+    (out / "README.txt").write_text("keep")
+    assert cli_main(_synth_argv(out, 1, 2, "--overwrite")) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "README.txt",
+        "dataset.json",
+        "notes",
+        "scene_0000",
+        "scene_0005",
+    ]
+    assert (out / "scene_0005" / "mine.txt").read_text() == "keep"
+    gt = json.loads((out / "scene_0000" / "groundtruth.json").read_text())
+    assert gt["generator"]["seed"] == 2
+    # Without --overwrite, any old scene (not only those the new run would
+    # reuse) makes the folder taken.
+    (out / "dataset.json").unlink()
+    shutil.move(out / "scene_0000", out / "scene_0003")
+    with pytest.raises(synth.SynthError, match="already holds scene_0003"):
+        writer.generate_dataset(out, writer.DatasetSpec(scenes=1, seed=1, objects="procedural"))
+    # A folder the new run needs that the generator did not write is refused,
+    # and nothing is deleted.
+    spec = writer.DatasetSpec(
+        scenes=6, seed=1, objects="procedural", frames=1, resolution=(424, 240), noise=False
+    )
+    with pytest.raises(synth.SynthError, match="scene_0005 is not a scene written by"):
+        writer.generate_dataset(out, spec, overwrite=True)
+    assert (out / "scene_0003" / "groundtruth.json").is_file()
+    assert (out / "scene_0005" / "mine.txt").is_file()
+
+
+def test_fewer_objects_than_asked_are_recorded_and_warned(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # An explicit list is repeated to the count asked for.
+    three = synth.generate_scene(np.random.default_rng(0), objects=["box"], n_objects=3)
+    assert [o.model.name for o in three.objects] == ["box"] * 3
+    assert three.info["skipped_objects"] == []
+    # Scene 0 of seed 1 with 8 procedural objects has no room left for one.
+    out = tmp_path / "dense"
+    assert cli_main(_synth_argv(out, 1, 1, "--num-objects", "8")) == 0
+    err = capsys.readouterr().err
+    gt = json.loads((out / "scene_0000" / "groundtruth.json").read_text())
+    assert len(gt["requested_objects"]) == 8
+    assert len(gt["objects"]) == 7 and len(gt["skipped_objects"]) == 1
+    skipped = gt["skipped_objects"][0]
+    assert skipped["name"] in gt["requested_objects"]
+    assert skipped["reason"].startswith("no free spot")
+    warning = [line for line in err.splitlines() if "warning" in line]
+    assert len(warning) == 1
+    assert f"scene_0000: placed 7 of 8 objects ({skipped['name']}: no free spot" in warning[0]
+
+
+def test_an_object_too_large_for_the_table_is_skipped_with_its_reason(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    real = sc._make_object
+    made = {"n": 0}
+
+    def second_is_huge(name: str, rng: np.random.Generator, folder: object) -> pm.ObjectModel:
+        made["n"] += 1
+        return pm.box((1.5, 0.05, 0.05)) if made["n"] == 2 else real(name, rng, None)
+
+    monkeypatch.setattr(sc, "_make_object", second_is_huge)
+    scene = synth.generate_scene(
+        np.random.default_rng(0), objects=["box", "sphere"], n_objects=2, clutter=False
+    )
+    assert [o.model.name for o in scene.objects] == ["box"]
+    gt = sc.scene_groundtruth(scene)
+    assert gt["requested_objects"] == ["box", "sphere"]
+    assert [s["name"] for s in gt["skipped_objects"]] == ["sphere"]
+    assert gt["skipped_objects"][0]["reason"].startswith("too large")
+
+
+def test_the_recorded_spec_builds_the_same_dataset_spec(small_dataset: Path) -> None:
+    index = json.loads((small_dataset / "dataset.json").read_text())
+    spec = writer.DatasetSpec(**index["spec"])
+    spec.validate()
+    assert spec == writer.DatasetSpec(
+        scenes=2, seed=3, objects="procedural", frames=3, resolution=(424, 240)
+    )
+    # Every field survives the JSON round trip, explicit object lists too.
+    full = writer.DatasetSpec(
+        scenes=2,
+        seed=9,
+        objects=("box", "mug"),
+        sequence="passby",
+        frames=4,
+        resolution=(640, 360),
+        noise=False,
+        clutter=True,
+        n_objects=3,
+    )
+    back = writer.DatasetSpec(**json.loads(json.dumps(full.to_json())))
+    back.validate()
+    assert back == full and hash(back) == hash(full)
+    assert writer.DatasetSpec(scenes=1, seed=1, resolution="424x240").to_json()["resolution"] == [
+        424,
+        240,
+    ]
+    assert writer.parse_resolution([848, 480]) == (848, 480)
+    for bad in (848, None, [848], [848, 480, 3], [848.0, 480.0], ["848", "480"], (True, 480)):
+        with pytest.raises(synth.SynthError, match="resolution must"):
+            writer.parse_resolution(bad)  # type: ignore[arg-type]
+    with pytest.raises(synth.SynthError, match="objects must be"):
+        writer.DatasetSpec(scenes=1, seed=1, objects=("box", 3)).validate()  # type: ignore[arg-type]
+
+
 # --------------------------------------------------------------------------- bad input
 
 
@@ -516,6 +679,33 @@ def test_bad_meshes_and_names_are_clear_errors(tmp_path: Path) -> None:
     (folder / "bad.ply").write_bytes(b"not a ply")
     with pytest.raises(synth.SynthError, match="not a PLY"):
         synth.read_ply(folder / "bad.ply")
+
+
+def test_ascii_ply_colours_follow_the_declared_type(tmp_path: Path) -> None:
+    box = pm.box((0.05, 0.05, 0.05)).mesh
+
+    def ascii_ply(path: Path, colour_type: str, colour: str) -> None:
+        lines = ["ply", "format ascii 1.0", f"element vertex {len(box.vertices_m)}"]
+        lines += [f"property float {k}" for k in "xyz"]
+        lines += [f"property {colour_type} {k}" for k in ("red", "green", "blue")]
+        lines += [f"element face {len(box.triangles)}", "property list uchar int vertex_indices"]
+        lines += ["end_header"]
+        lines += [" ".join(f"{x:.6f}" for x in v) + f" {colour}" for v in box.vertices_m]
+        lines += ["3 " + " ".join(map(str, t)) for t in box.triangles]
+        path.write_text("\n".join(lines) + "\n")
+
+    ascii_ply(tmp_path / "uchar.ply", "uchar", "200 30 30")
+    np.testing.assert_allclose(
+        synth.read_ply(tmp_path / "uchar.ply").vertex_colors, [[200 / 255, 30 / 255, 30 / 255]] * 8
+    )
+    ascii_ply(tmp_path / "float.ply", "float", "0.5 0.25 1.0")
+    np.testing.assert_allclose(
+        synth.read_ply(tmp_path / "float.ply").vertex_colors, [[0.5, 0.25, 1.0]] * 8
+    )
+    for bad in ("200.5 30 30", "300 30 30"):
+        ascii_ply(tmp_path / "bad.ply", "uchar", bad)
+        with pytest.raises(synth.SynthError):
+            synth.read_ply(tmp_path / "bad.ply")
 
 
 def test_bad_dataset_arguments(tmp_path: Path) -> None:

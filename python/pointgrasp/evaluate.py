@@ -560,12 +560,41 @@ def _detection_line(path: Path, number: int, line: str) -> dict[str, Any]:
     return det
 
 
+class DatasetError(ValueError):
+    """A dataset folder whose ``dataset.json`` does not describe its scenes."""
+
+
 def _datasets(root: Path) -> list[Path]:
+    """The scene folders to score: ``root`` itself if it is a scene, else
+    the scenes its ``dataset.json`` lists (``pointgrasp synth``'s index, so
+    a stray folder left beside the dataset is not scored as part of it),
+    else every sub-folder with a ``groundtruth.json``. Raises
+    :class:`DatasetError` for an unreadable index or a listed scene that is
+    missing."""
     if (root / "groundtruth.json").is_file():
         return [root]
     if not root.is_dir():
         return []
-    return sorted(p for p in root.iterdir() if (p / "groundtruth.json").is_file())
+    index_path = root / "dataset.json"
+    if not index_path.is_file():
+        return sorted(p for p in root.iterdir() if (p / "groundtruth.json").is_file())
+    try:
+        index = json.loads(index_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{index_path}: cannot read ({e})") from e
+    names = index.get("scenes") if isinstance(index, dict) else None
+    # Only plain child names: the index must not point outside the dataset.
+    if not isinstance(names, list) or not all(
+        isinstance(n, str) and n and Path(n).name == n and n not in (".", "..") for n in names
+    ):
+        raise DatasetError(f"{index_path}: no 'scenes' list of scene folder names")
+    missing = [n for n in names if not (root / n / "groundtruth.json").is_file()]
+    if missing:
+        raise DatasetError(
+            f"{index_path} lists {', '.join(missing[:3])}{'...' if len(missing) > 3 else ''}"
+            f" but {'it has' if len(missing) == 1 else 'they have'} no groundtruth.json"
+        )
+    return [root / n for n in names]
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -573,7 +602,11 @@ def _run(args: argparse.Namespace) -> int:
     from rich.markup import escape
 
     console = Console()
-    roots = _datasets(args.dataset)
+    try:
+        roots = _datasets(args.dataset)
+    except DatasetError as e:
+        console.print(f"[red]error:[/] {escape(str(e))}")
+        return 2
     if not roots:
         console.print(
             f"[red]error:[/] {args.dataset}: no groundtruth.json (made by `pointgrasp synth`)"

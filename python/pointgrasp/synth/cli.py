@@ -86,13 +86,18 @@ def add_parser(subparsers: Any) -> None:
         default=None,
         help="YCB mesh folder (default: $POINTGRASP_YCB_DIR or <repo>/../shared/ycb)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace scenes already in OUT")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the dataset already in OUT (its dataset.json and all its scene folders)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Handle ``pointgrasp synth``; returns the exit code."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -132,8 +137,20 @@ def run(args: argparse.Namespace) -> int:
                     tasks[scene] = bar.add_task(f"scene {scene + 1}/{spec.scenes}", total=total)
                 bar.update(tasks[scene], completed=done)
 
+            def warn(message: str) -> None:
+                # One line per short scene, above the progress bars: the
+                # run still succeeds, but the user asked for more objects.
+                console.print(
+                    f"[yellow]pointgrasp synth: warning:[/] {escape(message)}", soft_wrap=True
+                )
+
             written = generate_dataset(
-                args.out, spec, ycb_folder=args.ycb_dir, overwrite=args.overwrite, progress=progress
+                args.out,
+                spec,
+                ycb_folder=args.ycb_dir,
+                overwrite=args.overwrite,
+                progress=progress,
+                warn=warn,
             )
     except SynthError as e:
         console.print(f"[red]pointgrasp synth: error:[/] {e}")

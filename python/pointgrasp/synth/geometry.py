@@ -322,12 +322,16 @@ def _min_area_rect_axis(hull: F64) -> F64:
 
 
 def _slice_extent(v: F64, tris: npt.NDArray[np.uint32], centre_xy: F64, axis_xy: F64) -> float:
-    """Extent along ``axis_xy`` of the intersection of the mesh with the
-    vertical plane through ``centre_xy`` containing ``axis_xy``."""
+    """Extent along ``axis_xy`` of the intersection of the triangles
+    ``tris`` (indices into ``v``) with the vertical plane through
+    ``centre_xy`` containing ``axis_xy``."""
     normal = np.array([-axis_xy[1], axis_xy[0]])
     s = (v[:, :2] - centre_xy) @ normal
     t = (v[:, :2] - centre_xy) @ axis_xy
-    pts = [t[s == 0.0]]
+    # Vertices on the plane count only if one of ``tris`` uses them: ``v``
+    # may be a whole mesh's vertices with ``tris`` one part of it (a handle).
+    used = np.unique(tris)
+    pts = [t[used][s[used] == 0.0]]
     for i, j in ((0, 1), (1, 2), (2, 0)):
         a, b = tris[:, i], tris[:, j]
         sa, sb = s[a], s[b]

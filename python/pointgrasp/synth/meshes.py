@@ -348,6 +348,9 @@ def _read_binary_element(f: Any, e: _Element, path: Path) -> dict[str, Any]:
 
 
 def _read_ascii_element(lines: Any, e: _Element, path: Path) -> dict[str, Any]:
+    """One element of an ASCII PLY; scalar properties come back as arrays of
+    their declared type (as from a binary file), so ``uchar`` colours are
+    recognised as 0-255 integers."""
     out: dict[str, list[Any]] = {n: [] for n, _, _ in e.props}
     for _ in range(e.count):
         raw = next(lines, None)
@@ -355,9 +358,11 @@ def _read_ascii_element(lines: Any, e: _Element, path: Path) -> dict[str, Any]:
             raise SynthError(f"{path}: truncated {e.name!r} data")
         words = raw.split()
         pos = 0
-        for n, _, ct in e.props:
+        for n, t, ct in e.props:
             if ct is None:
-                out[n].append(float(words[pos]))
+                # int() for integer types: a "200.5" in a uchar column is a
+                # malformed file (ValueError -> SynthError), not a colour.
+                out[n].append(int(words[pos]) if _PLY_TYPES[t][0] in "iu" else float(words[pos]))
                 pos += 1
             else:
                 k = int(words[pos])
@@ -365,9 +370,18 @@ def _read_ascii_element(lines: Any, e: _Element, path: Path) -> dict[str, Any]:
                     np.array([int(w) for w in words[pos + 1 : pos + 1 + k]], dtype=np.int64)
                 )
                 pos += 1 + k
-    return {
-        n: (np.asarray(v) if e.props[i][2] is None else v) for i, (n, v) in enumerate(out.items())
-    }
+    arrays: dict[str, Any] = {}
+    for n, t, ct in e.props:
+        if ct is not None:
+            arrays[n] = out[n]
+            continue
+        dtype = np.dtype(_PLY_TYPES[t])
+        if dtype.kind in "iu" and out[n]:
+            info = np.iinfo(dtype)
+            if min(out[n]) < info.min or max(out[n]) > info.max:
+                raise SynthError(f"{path}: {e.name!r} property {n!r} out of range for {t}")
+        arrays[n] = np.asarray(out[n], dtype=dtype)
+    return arrays
 
 
 def _triangulate(faces: Any, path: Path) -> npt.NDArray[np.int64]:

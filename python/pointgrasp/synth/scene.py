@@ -91,6 +91,7 @@ FLOOR_Z_M = -0.72
 _OBJECT_REGION_M = (0.28, 0.22)  # half-sizes (x, y) of where objects may stand
 _PLACEMENT_MARGIN_M = 0.015
 _LYING_PROBABILITY = 0.4
+_PLACEMENT_TRIES = 200  # random positions tried per object before it is skipped
 #: A side pose must raise the centre of mass by this much under a 5 deg tilt
 #: (round YCB objects measure < 0.3 mm, a Duplo brick on its side ~1.1 mm).
 _MIN_TILT_RISE_M = 0.0008
@@ -486,7 +487,13 @@ def scene_from_objects(
         objects.append(PlacedObject(k, model, pose, "given", fp, handle))
     background, info = _table_parts(rng, clutter, [])
     return Scene(
-        objects, background, {"clutter": info, "requested_objects": [m.name for m, _ in placements]}
+        objects,
+        background,
+        {
+            "clutter": info,
+            "requested_objects": [m.name for m, _ in placements],
+            "skipped_objects": [],
+        },
     )
 
 
@@ -500,12 +507,19 @@ def generate_scene(
 ) -> Scene:
     """A random table scene: ``n_objects`` (default 1-5, uniform) drawn from
     ``objects`` (a set name or explicit names; an explicit list is used in
-    order, one object each, when ``n_objects`` is None), in stable,
+    order, one object each, when ``n_objects`` is None, and repeated from
+    its start when ``n_objects`` is larger than the list), in stable,
     non-overlapping resting poses with random yaw; clutter with probability
     0.3 unless ``clutter`` is given.
 
-    Raises :class:`SynthError` for unknown names, impossible counts, or
-    objects that do not fit on the table."""
+    An object that finds no free spot on the table in
+    ``_PLACEMENT_TRIES`` random positions is left out: the scene then has
+    fewer objects than asked, and ``scene.info["skipped_objects"]`` (written
+    to ``groundtruth.json``) lists each one as ``{"name", "reason"}``;
+    ``scene.info["requested_objects"]`` lists all that were asked for.
+
+    Raises :class:`SynthError` for unknown names, impossible counts, or when
+    not even one object fits on the table."""
     explicit = not isinstance(objects, str)
     names = object_catalogue(objects, ycb_folder)
     if n_objects is None:
@@ -513,7 +527,9 @@ def generate_scene(
     if not 1 <= n_objects <= 8:
         raise SynthError(f"n_objects must be 1..8, got {n_objects}")
     chosen = (
-        list(names[:n_objects])
+        # Repeated in order, as a set smaller than n_objects is drawn with
+        # replacement: n_objects is how many objects the caller asked for.
+        [names[i % len(names)] for i in range(n_objects)]
         if explicit
         else [
             names[int(i)]
@@ -525,7 +541,13 @@ def generate_scene(
     taken: list[npt.NDArray[np.float64]] = []
     background, clutter_info = _table_parts(rng, clutter, taken)
     placed: list[PlacedObject] = []
-    skipped: list[str] = []
+    # Objects that do not fit are skipped and recorded rather than raised:
+    # a dense scene (--num-objects 8) is often one object short, and failing
+    # the whole dataset run for it would make dense datasets impossible to
+    # generate, while retrying with other draws would break "scene k depends
+    # only on (seed, k)". The record (groundtruth.json, the CLI's warning)
+    # keeps the shortfall from being silent.
+    skipped: list[dict[str, str]] = []
     for name in chosen:
         model = _make_object(name, rng, ycb_folder)
         poses = model.lying_poses or (np.eye(3),)
@@ -533,7 +555,8 @@ def generate_scene(
         if len(poses) > 1 and rng.random() < _LYING_PROBABILITY:
             k = int(rng.integers(1, len(poses)))
         rest = poses[k]
-        for _ in range(200):
+        ever_inside = False
+        for _ in range(_PLACEMENT_TRIES):
             yaw = float(rng.uniform(-math.pi, math.pi))
             xy = (
                 float(rng.uniform(-_OBJECT_REGION_M[0], _OBJECT_REGION_M[0])),
@@ -543,6 +566,7 @@ def generate_scene(
             inside = (np.abs(hull[:, 0]) < TABLE_SIZE_M[0] / 2 - 0.03).all() and (
                 np.abs(hull[:, 1]) < TABLE_SIZE_M[1] / 2 - 0.03
             ).all()
+            ever_inside = ever_inside or bool(inside)
             if inside and not any(_overlap(hull, t, _PLACEMENT_MARGIN_M) for t in taken):
                 taken.append(hull)
                 fp, handle = _ground_truth(model, pose)
@@ -553,7 +577,13 @@ def generate_scene(
                 )
                 break
         else:
-            skipped.append(name)
+            reason = (
+                f"no free spot: overlapped the objects already placed at all "
+                f"{_PLACEMENT_TRIES} random positions tried"
+                if ever_inside
+                else f"too large: over the table edge at all {_PLACEMENT_TRIES} random positions tried"
+            )
+            skipped.append({"name": name, "reason": reason})
     if not placed:
         raise SynthError(f"could not place any of {chosen} on the table")
     return Scene(
@@ -1060,5 +1090,9 @@ def scene_groundtruth(scene: Scene) -> dict[str, Any]:
         "floor_z_m": FLOOR_Z_M,
         "background": background,
         "clutter": scene.info.get("clutter", []),
+        # What was asked for and what did not fit, so a scene with fewer
+        # objects than requested says so (``objects`` has only those placed).
+        "requested_objects": list(scene.info.get("requested_objects", [])),
+        "skipped_objects": [dict(s) for s in scene.info.get("skipped_objects", [])],
         "objects": objects,
     }

@@ -10,16 +10,16 @@ one ``numpy.random.Generator``):
 2. **Grazing-angle dropout**: surfaces seen at more than
    ``max_incidence_deg`` from their normal return no depth.
 3. **Axial noise**: ``sigma(z) = z^2 s / (fx B)`` (Intel's depth-tuning
-   white paper; s = 0.08 px subpixel RMS, B = 50 mm: about 0.34 mm at
-   0.3 m, 3.8 mm at 1 m at 848x480). The noise is spatially correlated:
-   white noise filtered by a Gaussian of ``correlation_px`` and rescaled so
-   the per-pixel standard deviation is exactly 1 (the field is generated on
-   a padded canvas so the border pixels are exact too), then multiplied by
-   ``sigma(z)``.
+   white paper; s = 0.08 px subpixel RMS, B = 50 mm: about 0.32 mm at
+   0.3 m, 3.6 mm at 1 m at 848x480, where fx = 446.8 px). The noise is
+   spatially correlated: white noise filtered by a Gaussian of
+   ``correlation_px`` and rescaled so the per-pixel standard deviation is
+   exactly 1 (the field is generated on a padded canvas so the border
+   pixels are exact too), then multiplied by ``sigma(z)``.
 4. **Range limits**: no depth below the minimum range — by default the
    depth of the largest disparity the D435 searches,
-   ``fx B / max_disparity_px`` (126 px: 0.168 m at 848x480, 0.267 m at
-   1280x720, 0.084 m at 424x240) — or beyond ``max_depth_m``.
+   ``fx B / max_disparity_px`` (126 px: 0.177 m at 848x480, 0.268 m at
+   1280x720, 0.089 m at 424x240) — or beyond ``max_depth_m``.
 5. **Random dropout** of a fraction ``dropout_rate`` of pixels.
 6. **Quantisation** to ``depth_unit_m`` (1 mm, the D435 default).
 

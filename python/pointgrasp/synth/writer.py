@@ -63,16 +63,25 @@ GROUNDTRUTH_VERSION = 1
 ProgressFn = Callable[[int, int, int], None]
 
 
-def parse_resolution(text: str | tuple[int, int]) -> tuple[int, int]:
-    """``"848x480"`` -> (848, 480), checked against :data:`D435_MODES`."""
-    if isinstance(text, tuple):
-        w, h = text
-    else:
+def parse_resolution(text: str | Sequence[int]) -> tuple[int, int]:
+    """``"848x480"``, ``(848, 480)`` or ``[848, 480]`` (as ``dataset.json``
+    records it) -> (848, 480), checked against :data:`D435_MODES`."""
+    if isinstance(text, str):
         try:
             w_s, h_s = text.lower().split("x")
             w, h = int(w_s), int(h_s)
         except ValueError as e:
             raise SynthError(f"resolution must look like 848x480, got {text!r}") from e
+    elif isinstance(text, (tuple, list)) and len(text) == 2:
+        # bool is an int subclass, and a float would slip through the mode
+        # check (848.0 == 848) into the intrinsics: accept integers only.
+        if not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in text):
+            raise SynthError(f"resolution must be two integers (width, height), got {text!r}")
+        w, h = int(text[0]), int(text[1])
+    else:
+        raise SynthError(
+            f"resolution must be 'WxH' or a (width, height) pair, got {type(text).__name__} {text!r}"
+        )
     if (w, h) not in D435_MODES:
         modes = ", ".join(f"{a}x{b}" for a, b in D435_MODES)
         raise SynthError(f"{w}x{h} is not a D435 depth mode ({modes})")
@@ -93,7 +102,18 @@ class DatasetSpec:
     clutter: bool | None = None
     n_objects: int | None = None
 
+    def __post_init__(self) -> None:
+        # ``to_json`` writes the tuples as JSON lists, so a spec read back
+        # from ``dataset.json`` (``DatasetSpec(**index["spec"])``) has lists:
+        # store them as tuples again, so the round trip gives an equal (and
+        # hashable) spec. Anything else is left for ``validate`` to reject.
+        if isinstance(self.objects, list):
+            object.__setattr__(self, "objects", tuple(self.objects))
+        if isinstance(self.resolution, list):
+            object.__setattr__(self, "resolution", tuple(self.resolution))
+
     def validate(self) -> None:
+        """Raise :class:`SynthError` for any field :func:`generate_dataset` cannot use."""
         if self.scenes < 1:
             raise SynthError(f"scenes must be >= 1, got {self.scenes}")
         if self.seed < 0:
@@ -102,6 +122,12 @@ class DatasetSpec:
             raise SynthError(f"sequence must be 'approach' or 'passby', got {self.sequence!r}")
         if self.frames is not None and self.frames < 1:
             raise SynthError(f"frames must be >= 1, got {self.frames}")
+        if not isinstance(self.objects, str) and not (
+            isinstance(self.objects, tuple) and all(isinstance(n, str) for n in self.objects)
+        ):
+            raise SynthError(
+                f"objects must be a set name or a list of object names, got {self.objects!r}"
+            )
         parse_resolution(self.resolution)
 
     def to_json(self) -> dict[str, Any]:
@@ -111,7 +137,8 @@ class DatasetSpec:
             "objects": self.objects if isinstance(self.objects, str) else list(self.objects),
             "sequence": self.sequence,
             "frames": self.frames,
-            "resolution": list(self.resolution),
+            # parsed, so a "848x480" string is recorded as [848, 480] too
+            "resolution": list(parse_resolution(self.resolution)),
             "noise": self.noise,
             "clutter": self.clutter,
             "n_objects": self.n_objects,
@@ -276,6 +303,36 @@ def _groundtruth(
     }
 
 
+def _scene_name(scene_index: int) -> str:
+    """The folder name of scene ``scene_index`` (``scene_0000``, ...)."""
+    return f"scene_{scene_index:04d}"
+
+
+def _is_written_scene(folder: Path) -> bool:
+    """Whether ``folder`` is a scene folder this writer made: named as
+    :func:`_scene_name` names them and holding a ``groundtruth.json`` of
+    :data:`GROUNDTRUTH_FORMAT` (which is written last, just before the
+    rename, so only complete scenes have it)."""
+    index = folder.name.removeprefix("scene_")
+    if not (index.isdigit() and folder.name == _scene_name(int(index))):
+        return False
+    if folder.is_symlink() or not folder.is_dir():
+        return False
+    try:
+        gt = json.loads((folder / "groundtruth.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(gt, dict) and gt.get("format") == GROUNDTRUTH_FORMAT
+
+
+def _old_scenes(root: Path) -> list[str]:
+    """Names of the scene folders an earlier run left in ``root``: every
+    ``scene_*`` folder :func:`_is_written_scene` recognises (not only those
+    the old ``dataset.json`` lists: an interrupted run writes scenes before
+    its ``dataset.json``), so nothing this writer did not make is deleted."""
+    return sorted(p.name for p in root.glob("scene_*") if _is_written_scene(p))
+
+
 def _sequence_for(
     kind: str, scene: Scene, rng: np.random.Generator, frames: int | None
 ) -> CameraSequence:
@@ -292,10 +349,18 @@ def generate_dataset(
     sensor: D435Config | None = None,
     overwrite: bool = False,
     progress: ProgressFn | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Generate ``spec.scenes`` scenes into ``out/scene_NNNN`` and write
     ``out/dataset.json``. Raises :class:`SynthError` for bad arguments, an
-    unwritable ``out``, or existing scene folders (unless ``overwrite``)."""
+    unwritable ``out``, or existing scene folders (unless ``overwrite``).
+
+    ``overwrite`` replaces the dataset already in ``out``: its
+    ``dataset.json`` and every scene folder of it (also those beyond
+    ``spec.scenes``, which would otherwise be read as part of the new
+    dataset); other files and folders in ``out`` are left alone. ``warn``
+    is called with a message for each scene that got fewer objects than it
+    asked for (``groundtruth.json``'s ``skipped_objects`` says which and why)."""
     spec.validate()
     width, height = parse_resolution(spec.resolution)
     intr = Intrinsics.d435(width, height)
@@ -308,16 +373,28 @@ def generate_dataset(
         probe.unlink()
     except OSError as e:
         raise SynthError(f"output folder {root} is not writable: {e}") from e
-    names = [f"scene_{k:04d}" for k in range(spec.scenes)]
-    existing = [n for n in names if (root / n).exists()] + (
+    names = [_scene_name(k) for k in range(spec.scenes)]
+    old_scenes = _old_scenes(root)
+    existing = sorted({n for n in names if (root / n).exists()} | set(old_scenes)) + (
         ["dataset.json"] if (root / "dataset.json").exists() else []
     )
     if existing and not overwrite:
         raise SynthError(
             f"{root} already holds {', '.join(existing[:3])}{'...' if len(existing) > 3 else ''}; choose an empty folder or pass overwrite"
         )
+    foreign = [n for n in names if (root / n).exists() or (root / n).is_symlink()]
+    foreign = [n for n in foreign if n not in old_scenes]
+    if foreign:
+        raise SynthError(
+            f"{root / foreign[0]} is not a scene written by pointgrasp synth; "
+            "not replacing it (move it away or choose another folder)"
+        )
+    # dataset.json first: from here on the folder no longer claims to hold
+    # a complete dataset, whatever happens.
     if (root / "dataset.json").exists():
         (root / "dataset.json").unlink()
+    for name in old_scenes:
+        shutil.rmtree(root / name)
     objects: str | Sequence[str] = (
         spec.objects if isinstance(spec.objects, str) else list(spec.objects)
     )
@@ -332,8 +409,11 @@ def generate_dataset(
             ycb_folder=ycb_folder,
         )
         seq = _sequence_for(spec.sequence, scene, rng, spec.frames)
-        if (root / name).exists():
-            shutil.rmtree(root / name)
+        skipped = scene.info.get("skipped_objects", [])
+        if skipped and warn is not None:
+            asked = len(scene.info.get("requested_objects", []))
+            why = "; ".join(f"{s['name']}: {s['reason']}" for s in skipped)
+            warn(f"{name}: placed {len(scene.objects)} of {asked} objects ({why})")
         written.append(
             write_scene(
                 root / name,
