@@ -409,7 +409,7 @@ BAD = [
     case(
         lambda: g.segment_plane(POINTS, max_angle_deg=-1.0),
         InvalidInputError,
-        r"`max_angle`",
+        r"`max_angle_deg`.*degrees.*got -1",
         "max-angle-negative",
     ),
     case(
@@ -685,7 +685,7 @@ FUZZED = [
     case(lambda: pointgrasp._core.ball_query(POINTS, POINTS[:1], 0.1, 2**32), InvalidInputError, r"`k`", "ball-k-2^32"),
     case(
         lambda: pointgrasp._core.pointnet_indices(np.zeros((1, 4, 3), np.float32), [(1, 0.1, 10**12)]),
-        InvalidInputError, r"`levels`", "pointnet-k-huge",
+        InvalidInputError, r"`levels\[0\]\.k`", "pointnet-k-huge",
     ),
     case(
         lambda: _scene().render(_POSE, np.eye(4), 65536, 65536, 5e4, 5e4, 3.2e4, 3.2e4),
@@ -819,3 +819,201 @@ def test_nastiest_inputs_do_not_abort_the_interpreter():
     assert lines[-1] == "survived", run.stdout + run.stderr
     assert len(lines) == 22
     assert not [line for line in lines if "INTERNAL" in line], run.stdout
+
+
+# --- review 21: allocation failure, dtypes, masks, alignment, argument names ------
+
+HUGE_CONVERSIONS = textwrap.dedent(
+    """
+    import resource
+    import numpy as np
+    resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+    from pointgrasp import _core
+    # Zero-stride views: ~no memory themselves, gigabytes once converted.
+    pts = np.broadcast_to(np.array([[0.1, 0.2, 0.3]]), (2**28, 3))
+    idx = np.broadcast_to(np.array([1], np.int64), (2**30,))
+    poly = np.broadcast_to(np.array([[0.1, 0.2]]), (2**28, 2))
+    tri = np.broadcast_to(np.array([[0, 1, 2]], np.int64), (2**28, 3))
+    small = np.eye(3, dtype=np.float32)
+    calls = {
+        "points": lambda: _core.pca(pts),
+        "indices": lambda: _core.plane_hull(small, [0, 0, 1, 0], idx),
+        "polygon": lambda: _core.prism_crop(small, [0, 0, 1, 0], poly, min_height=0, max_height=1),
+        "triangles": lambda: _core.RenderScene([(small, tri)]),
+    }
+    for name, call in calls.items():
+        try:
+            call()
+            print(name, "returned")
+        except MemoryError as e:
+            print(name, "MemoryError", e)
+    print("survived")
+    """
+)
+
+
+def test_a_conversion_that_cannot_be_allocated_raises_memory_error():
+    # It aborted the interpreter (SIGABRT, "memory allocation of 3221225472 bytes
+    # failed"): the float64 -> float32 copy was reserved infallibly.
+    run = subprocess.run(
+        [sys.executable, "-c", HUGE_CONVERSIONS], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = run.stdout.splitlines()
+    assert lines[-1] == "survived", run.stdout
+    for name, line in zip(["points", "indices", "polygon", "triangles"], lines):
+        assert line.startswith(f"{name} MemoryError"), line
+        assert f"`{name}`" in line and "bytes" in line, line
+
+
+def _mesh():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
+    return v, np.array([[0, 1, 2], [1, 3, 2]])
+
+
+@pytest.mark.parametrize(
+    "triangles",
+    [
+        np.array([[0.9, 1.9, 2.9], [1.2, 3.7, 2.5]]),
+        np.array([[0.0, 1.0, 2.0]]),
+        np.array([["0", "1", "2"]]),
+        np.array([[True, False, True]]),
+        np.array([[0, 1, 2]], dtype=object),
+    ],
+    ids=["float", "integral-float", "str", "bool", "object"],
+)
+def test_render_scene_rejects_non_integer_triangles(triangles):
+    # They were cast with astype("int64"): 1.9 became vertex 1, "2" vertex 2.
+    v, _ = _mesh()
+    with pytest.raises(InvalidInputError, match=r"`triangles`.*integer"):
+        pointgrasp._core.RenderScene([(v, triangles)])
+
+
+@pytest.mark.parametrize("dtype", ["<i1", "<u2", ">u4", ">i8", "<u8", "<i4", "<u4", "<i8"])
+def test_render_scene_takes_any_integer_triangles(dtype):
+    v, t = _mesh()
+    cam = np.eye(4)
+    cam[2, 3] = 1.0
+    want = pointgrasp._core.RenderScene([(v, t)]).render(np.eye(4)[None], cam, 16, 16, 16, 16, 8, 8)
+    got = pointgrasp._core.RenderScene([(v, t.astype(dtype))]).render(
+        np.eye(4)[None], cam, 16, 16, 16, 16, 8, 8
+    )
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("value", [2**32, 2**63 + 5], ids=["2^32", "above-int64"])
+def test_render_scene_range_checks_uint64_triangles(value):
+    # uint64 past int64's range must not wrap to a small index.
+    v, _ = _mesh()
+    with pytest.raises(InvalidInputError, match=r"`triangles`.*out of range"):
+        pointgrasp._core.RenderScene([(v, np.array([[0, 1, value]], np.uint64))])
+
+
+def _masked(a: np.ndarray) -> np.ma.MaskedArray:
+    m = np.ma.masked_array(a, mask=np.zeros(a.shape, bool))
+    m[(0,) * a.ndim] = np.ma.masked
+    return m
+
+
+_M_DEPTH = np.full((6, 8), 800, np.uint16)
+_M_LABELS = np.zeros(100, np.int32)
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda: g.pca(_masked(POINTS)), "points"),
+        (lambda: g.pca(_masked(POINTS.astype(np.float64))), "points"),
+        (lambda: g.depth_to_points(_masked(_M_DEPTH), 5, 5, 4, 3), "depth"),
+        (lambda: g.depth_to_voxels(_masked(_M_DEPTH), 5, 5, 4, 3, 0.01), "depth"),
+        (lambda: g.plane_hull(POINTS, TABLE, _masked(np.arange(10, dtype=np.uint32))), "indices"),
+        (lambda: g.pca_boxes(POINTS, _masked(_M_LABELS)), "labels"),
+        (lambda: g.prism_crop(POINTS, TABLE, _masked(SQUARE), min_height=0, max_height=1), "polygon"),
+        (lambda: g.plane_coordinates(POINTS, _masked(np.array(TABLE))), "plane"),
+        (lambda: pointgrasp._core.RenderScene([(_masked(_mesh()[0]), _mesh()[1])]), "vertices"),
+        (lambda: pointgrasp._core.RenderScene([(_mesh()[0], _masked(_mesh()[1]))]), "triangles"),
+    ],
+    ids=["points", "points-f64", "depth", "depth-voxels", "indices", "labels", "polygon", "plane",
+         "vertices", "triangles"],
+)  # fmt: skip
+def test_masked_arrays_are_rejected_by_name(call, name):
+    # The mask was ignored: pca averaged the masked rows, depth_to_points
+    # back-projected the masked pixels.
+    with pytest.raises(InvalidInputError, match=rf"`{name}`.*masked.*filled"):
+        call()
+
+
+def _unaligned(a: np.ndarray) -> np.ndarray:
+    buf = np.zeros(a.nbytes + 1, np.uint8)
+    u = np.frombuffer(buf.data, dtype=a.dtype, count=a.size, offset=1).reshape(a.shape)
+    u[...] = a
+    assert u.flags.c_contiguous and not u.flags.aligned
+    return u
+
+
+def test_unaligned_arrays_are_copied_not_rejected():
+    # They were rejected with "must be C-contiguous (use np.ascontiguousarray)",
+    # which returns the same unaligned array.
+    depth = np.full((4, 6), 1000, np.uint16)
+    np.testing.assert_array_equal(
+        g.depth_to_points(_unaligned(depth), 5, 5, 3, 2)[0], g.depth_to_points(depth, 5, 5, 3, 2)[0]
+    )
+    fdepth = np.full((4, 6), 0.8, np.float32)
+    np.testing.assert_array_equal(
+        g.depth_to_voxels(_unaligned(fdepth), 5, 5, 3, 2, 0.01)[0],
+        g.depth_to_voxels(fdepth, 5, 5, 3, 2, 0.01)[0],
+    )
+    for a, b in zip(g.pca(_unaligned(POINTS)), g.pca(POINTS)):
+        np.testing.assert_array_equal(a, b)
+    labels = (np.arange(100) % 3).astype(np.int32)
+    for a, b in zip(g.pca_boxes(POINTS, _unaligned(labels)), g.pca_boxes(POINTS, labels)):
+        np.testing.assert_array_equal(a, b)
+    idx = np.arange(0, 100, 3, dtype=np.uint32)
+    for a, b in zip(g.plane_hull(POINTS, TABLE, _unaligned(idx)), g.plane_hull(POINTS, TABLE, idx)):
+        np.testing.assert_array_equal(a, b)
+    batch = POINTS[:96].reshape(2, 48, 3).copy()
+    got = pointgrasp._core.pointnet_indices(_unaligned(batch), [(8, 0.5, 4)])
+    want = pointgrasp._core.pointnet_indices(batch, [(8, 0.5, 4)])
+    for key in want:
+        np.testing.assert_array_equal(got[key], want[key])
+
+
+def test_a_non_contiguous_array_message_says_contiguous_and_aligned():
+    depth = np.asfortranarray(np.full((4, 6), 1000, np.uint16))
+    with pytest.raises(InvalidInputError, match=r"`depth`.*C-contiguous"):
+        g.depth_to_points(depth, 5, 5, 3, 2)
+
+
+@pytest.mark.parametrize(
+    ("call", "pattern"),
+    [
+        (lambda: g.segment_plane(POINTS, prior_normal=[0, 0, 1], max_angle_deg=-5),
+         r"`max_angle_deg`.*got -5"),
+        (lambda: g.segment_plane(POINTS, max_angle_deg=np.nan), r"`max_angle_deg`"),
+        (lambda: g.ball_query(POINTS, POINTS, 0.0, 4), r"`radius_m`.*got 0"),
+        (lambda: g.ball_query(POINTS, POINTS, np.inf, 4), r"`radius_m`"),
+        (lambda: pointgrasp._core.pointnet_indices(POINTS[:96].reshape(2, 48, 3).copy(), [(8, 0.1, 4), (4, np.nan, 4)]),
+         r"`levels\[1\]\.radius`.*NaN"),
+        (lambda: pointgrasp._core.pointnet_indices(POINTS[:96].reshape(2, 48, 3).copy(), [(8, 0.1, 0)]),
+         r"`levels\[0\]\.k`"),
+        (lambda: pointgrasp._core.pointnet_indices(POINTS[:96].reshape(2, 48, 3).copy(), [(8, 0.1, 70000)]),
+         r"`levels\[0\]\.k`.*65536"),
+        (lambda: pointgrasp._core.pointnet_indices(POINTS[:96].reshape(2, 48, 3).copy(), [(0, 0.1, 4)]),
+         r"`levels\[0\]\.m`"),
+        (lambda: g.pca(np.array([[1e39, 0, 0], [0, 1, 0], [0, 0, 1.0]])),
+         r"`points`.*point 0.*1e39.*overflows float32"),
+        (lambda: g.voxel_down_sample(np.array([[0, 0, 0], [0, -3.5e38, 1.0]]), 0.1),
+         r"`points`.*point 1 coordinate 1.*overflows float32"),
+    ],
+    ids=["max-angle-deg", "max-angle-deg-nan", "radius-m", "radius-m-inf", "levels-radius",
+         "levels-k", "levels-k-huge", "levels-m", "f64-overflow", "f64-overflow-negative"],
+)  # fmt: skip
+def test_messages_name_the_callers_argument(call, pattern):
+    with pytest.raises(InvalidInputError, match=pattern):
+        call()
+
+
+def test_float64_infinities_are_still_reported_as_non_finite():
+    with pytest.raises(InvalidInputError, match=r"`points`.*non-finite"):
+        g.pca(np.array([[np.inf, 0, 0], [0, 1, 0], [0, 0, 1.0]]))

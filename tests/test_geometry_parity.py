@@ -4,7 +4,9 @@ Each test runs the PointGrasp stage and the Open3D function it replaces on
 one seeded input and compares within the tolerance the issue sets: points to
 1e-6 m, planes to 1 degree / 2 mm with inlier IoU >= 0.99, DBSCAN partitions
 exactly (adjusted Rand index 1.0), statistical outlier removal to the index,
-hull areas to 0.1 % of Qhull's, PCA box extents to 1 mm.
+hull areas to 0.1 % of Qhull's, PCA box extents to 1 mm where the two boxes
+are the same construction (see ``test_pca_box_matches_open3d_obb``: Open3D
+takes the PCA of the 3-D hull's vertices, ``pca_box`` that of all points).
 
 Open3D runs on one thread here: its RANSAC early stop races otherwise.
 """
@@ -333,6 +335,20 @@ def _rotation(rng: np.random.Generator) -> np.ndarray:
 
 @pytest.mark.parametrize("case", range(4))
 def test_pca_box_matches_open3d_obb(rng, case):
+    """``pca_box`` equals Open3D's ``get_oriented_bounding_box`` to 1 mm when both
+    PCAs see the same axes -- here, not in general.
+
+    Open3D takes the PCA of the vertices of the points' 3-D convex hull;
+    ``pca_box`` takes the PCA of all the points (both then span every point
+    along their axes). They agree when the hull's vertices have the cloud's
+    principal axes: a symmetric solid sampled evenly, as this cuboid (hull
+    vertices = its 8 corners, a symmetric grid inside). On an ordinary
+    depth-camera view (a box seen on three faces, 1 mm noise) the two axes differ
+    by degrees and the extents by up to ~1 cm
+    (``test_pca_box_differs_from_open3d_on_a_camera_view``). pointgrasp keeps PCA
+    of all points on purpose: every observed point weighs in, so the few silhouette
+    outliers that become hull vertices do not turn the box.
+    """
     # Well-conditioned: a cuboid with distinct sides given by its 8 corners
     # and a symmetric grid strictly inside, rotated and moved at random. Open3D's
     # OBB is PCA of the hull vertices -- here exactly the corners. (A grid that
@@ -356,3 +372,26 @@ def test_pca_box_matches_open3d_obb(rng, case):
     # Same axes up to sign and order.
     cos = np.abs(rotation.T @ np.asarray(obb.R))
     assert np.allclose(np.sort(cos.max(axis=1)), 1.0, atol=1e-4)
+
+
+def test_pca_box_differs_from_open3d_on_a_camera_view(rng):
+    """The documented difference: on a box seen on three faces (what a depth camera
+    sees, 1 mm noise), ``pca_box`` of all points and Open3D's OBB differ by
+    millimetres to about a centimetre, and ``pca_box`` of the 3-D hull's vertices
+    (Open3D's construction) is Open3D's box."""
+    sides = np.array([0.12, 0.07, 0.05])
+    faces = []
+    for ax in range(3):
+        u = rng.uniform(-0.5, 0.5, (3000, 3)) * sides
+        u[:, ax] = 0.5 * sides[ax]
+        faces.append(u)
+    pts = np.concatenate(faces) + rng.normal(scale=0.001, size=(9000, 3))
+    points = (pts @ _rotation(rng).T + [0.1, 0.0, 0.6]).astype(np.float32)
+    cloud = _cloud(points)
+    obb = cloud.get_oriented_bounding_box()
+    ref = np.sort(np.asarray(obb.extent))
+    _, extent, _ = g.pca_box(points)
+    assert 1e-3 < np.max(np.abs(np.sort(extent) - ref)) < 0.02
+    hull, _ = cloud.compute_convex_hull()
+    _, extent_h, _ = g.pca_box(np.asarray(hull.vertices))
+    np.testing.assert_allclose(np.sort(extent_h), ref, rtol=0, atol=1e-4)

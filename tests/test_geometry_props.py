@@ -2,6 +2,8 @@
 
 - Rigid motions: moving the input moves planes, hulls (area preserved) and
   boxes (extents preserved, centre moved) accordingly.
+- A plane's sign does not matter to the crop and the plane-aligned box: both
+  measure heights toward the camera centre (PCL's viewpoint flip).
 - Cluster labels do not depend on point order, up to relabelling.
 - The same seed gives bit-identical results on 1 and 2 threads.
 
@@ -16,7 +18,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import pointgrasp
@@ -155,12 +157,47 @@ def test_rigid_motion_moves_boxes(seed, q, t):
     np.testing.assert_allclose(center2, rot @ center + t, rtol=0, atol=2e-5)
     # Axes move with the cloud (up to the sign convention).
     assert np.allclose(np.abs(np.sum(rotation2 * (rot @ rotation), axis=0)), 1.0, atol=1e-4)
-    # The plane-aligned box too, on the plane moved alongside.
+    # The plane-aligned box too, on the plane moved alongside, as long as the camera
+    # (which does not move) stays on the blob's side of it: the box stands on the
+    # camera's side of the plane, whichever its sign.
     plane = np.array([0.0, 0.0, -1.0, 0.53])  # 3 cm behind the blob, facing the camera
+    assume(moved_plane(plane, rot, t)[3] > 0.05)
     c, e, _ = g.plane_aligned_box(points, plane)
     c2, e2, _ = g.plane_aligned_box(moved(points, rot, t), moved_plane(plane, rot, t))
     np.testing.assert_allclose(e2, e, rtol=0, atol=2e-5)
     np.testing.assert_allclose(c2, rot @ c + t, rtol=0, atol=2e-5)
+
+
+@PROPS
+@given(seed=seeds)
+def test_either_sign_of_the_plane_crops_and_boxes_toward_the_camera(seed):
+    # Open3D's segment_plane returns either sign; a plane facing away from the camera
+    # cropped nothing and gave boxes of height 0 (PCL flips it toward the viewpoint).
+    points = table_scene(seed)
+    points[:, 2] = 1.2 - points[:, 2]  # the objects on the camera's side of the table
+    plane, inliers, _ = g.segment_plane(points, distance_threshold=0.005, seed=1)
+    assert plane[3] > 0  # segment_plane's own: facing the camera
+    crops, unders = [], []
+    for p in (plane, -plane, -2.5 * plane):
+        polygon, _, _ = g.plane_hull(points, p, inliers)
+        crops.append(g.prism_crop(points, p, polygon, min_height=0.01, max_height=0.5))
+        unders.append(g.prism_crop(points, p, polygon, min_height=-0.5, max_height=-0.004))
+    assert len(crops[0]) >= 500  # most of the two boxes (600 points) and clutter
+    assert len(unders[0]) < len(crops[0])
+    for crop, under in zip(crops[1:], unders[1:]):
+        np.testing.assert_array_equal(crop, crops[0])
+        np.testing.assert_array_equal(under, unders[0])
+    objects = points[crops[0]]
+    labels = g.dbscan(objects, 0.02, 8)
+    want = g.plane_aligned_box(objects, plane)
+    assert want[1][2] > 0.07  # the boxes stand ~9 cm tall, clutter higher
+    for p in (-plane, -2.5 * plane):
+        for a, b in zip(g.plane_aligned_box(objects, p), want):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        for a, b in zip(
+            g.plane_aligned_boxes(objects, labels, p), g.plane_aligned_boxes(objects, labels, plane)
+        ):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
 
 
 @PROPS

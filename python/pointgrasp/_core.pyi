@@ -1,5 +1,10 @@
 # Type stubs for the private extension module `pointgrasp._core` (crate pg-py).
 # Checked against the compiled module by `mypy.stubtest` in `make lint`.
+#
+# Array inputs: numpy masked arrays are rejected (InvalidInputError naming the
+# argument; pass `x.filled(...)` or the unmasked entries); unaligned arrays are
+# copied once (aligned input stays zero-copy); a conversion copy that cannot be
+# allocated raises MemoryError naming the argument and the size.
 
 from collections.abc import Sequence
 from typing import Any, final
@@ -120,7 +125,13 @@ def prism_crop(
     margin: float = 0.0,
     noise_sigmas: float = 0.0,
     sigma_per_m2: float = 0.0,
-) -> _U32: ...
+) -> _U32:
+    """Points above `plane` in [min_height, max_height] inside `polygon` (PCL
+    ExtractPolygonalPrismData). Heights are positive toward the camera centre (the
+    origin) whichever sign `plane` has: a plane facing away (d < 0) is flipped first,
+    as PCL does; a plane through the origin (d == 0) keeps its sign. Negative heights
+    are under the plane. The noise floor applies on the band's side of the plane."""
+
 def dbscan(points: _F32 | _F64, eps: float, min_points: int) -> _I32: ...
 def euclidean_clusters(
     points: _F32 | _F64, eps: float, *, min_size: int = 1, max_size: int | None = None
@@ -129,14 +140,24 @@ def statistical_outlier_removal(
     points: _F32 | _F64, nb_neighbors: int, std_ratio: float
 ) -> _U32: ...
 def pca(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
-def pca_box(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]: ...
+def pca_box(points: _F32 | _F64) -> tuple[_F64, _F64, _F64]:
+    """Box along the PCA axes of ALL points. Open3D's get_oriented_bounding_box takes
+    the PCA of the 3-D hull's vertices instead: equal for an evenly sampled symmetric
+    solid, up to ~1 cm apart on an ordinary camera view (a box seen on three faces)."""
+
 def plane_aligned_box(
     points: _F32 | _F64, plane: _Vec, *, trim: float = 0.0
-) -> tuple[_F64, _F64, _F64]: ...
+) -> tuple[_F64, _F64, _F64]:
+    """Box standing on `plane`, its height toward the camera centre (the origin)
+    whichever sign `plane` has (flipped first when d < 0, as PCL does; kept when
+    d == 0)."""
+
 def pca_boxes(points: _F32 | _F64, labels: _I32) -> tuple[_F64, _F64, _F64]: ...
 def plane_aligned_boxes(
     points: _F32 | _F64, labels: _I32, plane: _Vec, *, trim: float = 0.0
-) -> tuple[_F64, _F64, _F64]: ...
+) -> tuple[_F64, _F64, _F64]:
+    """`plane_aligned_box` per cluster; `plane` of either sign (see there)."""
+
 def fit_primitives(
     points: _F32 | _F64,
     plane: _Vec,

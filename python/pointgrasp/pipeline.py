@@ -519,17 +519,19 @@ class Pipeline:
         cfg = self.config
         # On the plane's own samples (every sample_stride-th coarse point), against its
         # inliers among them: a quarter of the work, and the shares separate by far.
-        flipped = -np.asarray(plane, dtype=np.float64)
         try:
-            polygon, _, _ = g.plane_hull(plane_pts, flipped, inliers)
+            polygon, _, _ = g.plane_hull(plane_pts, plane, inliers)
         except DegenerateInputError:
             return False
+        # prism_crop measures heights toward the camera whichever sign the plane has,
+        # so "under the table" is a band of negative heights; the noise floor then
+        # lowers its top to -noise_sigmas * sigma(z) (the band's side of the plane).
         below = g.prism_crop(
             plane_pts,
-            flipped,
+            plane,
             polygon,
-            min_height=cfg.prism.min_height_m,
-            max_height=UNDERCUT_DEPTH_M,
+            min_height=-UNDERCUT_DEPTH_M,
+            max_height=-max(cfg.prism.min_height_m, 0.0),
             margin=-UNDERCUT_INSET_M,
             noise_sigmas=cfg.prism.noise_sigmas,
             sigma_per_m2=scale.sigma_per_m2,

@@ -5,12 +5,26 @@
 //!   axes 0 and 1 have their largest-magnitude component positive, and
 //!   axis 2 = axis 0 x axis 1. (Open3D's `get_oriented_bounding_box` axes can
 //!   flip between calls; these never do.)
-//! - [`pca_box`]: the box spanned by the points along the PCA axes (what
-//!   Open3D's OBB computes, there from the 3-D hull vertices).
+//! - [`pca_box`]: the box spanned by the points along the PCA axes of ALL
+//!   the points. Open3D's `get_oriented_bounding_box` instead takes the PCA
+//!   of the vertices of the points' 3-D convex hull (then spans all points
+//!   along those axes). The two agree exactly when the hull's vertices have
+//!   the same principal axes as the whole cloud: a symmetric solid sampled
+//!   evenly (a full cuboid grid, whose hull vertices are its 8 corners; a
+//!   uniformly filled box). On an ordinary depth-camera view (a box seen on
+//!   three faces, 1 mm noise) the axes differ by a few degrees and the
+//!   extents by up to about 1 cm. PCA of all points is kept on purpose: it
+//!   weighs every observed point, so a few silhouette outliers, which are
+//!   hull vertices, do not turn the box, and it needs no 3-D hull.
 //! - [`plane_aligned_box`]: the box standing on a given plane: its footprint
 //!   is the minimum-area rectangle of the points' projections (rotating
 //!   calipers over the 2-D convex hull, Freeman & Shapira 1975 / Toussaint
-//!   1983), its height runs from the plane to the highest point.
+//!   1983), its height runs from the plane to the highest point. "Up" is
+//!   toward the camera: a plane whose normal faces away from the camera
+//!   centre (the origin; `d < 0`) is flipped first, as PCL's
+//!   `ExtractPolygonalPrismData` flips it toward its viewpoint, so both
+//!   signs of a plane (Open3D's `segment_plane` returns either) give the
+//!   same box. A plane through the origin (`d == 0`) keeps its sign.
 //!
 //! - [`trimmed_plane_aligned_box`]: the same box with its footprint sides
 //!   set from trimmed quantiles of the points along its axes, so a few
@@ -249,16 +263,31 @@ pub fn min_area_rectangle(hull: &[[f64; 2]]) -> ([f64; 2], f64, f64, [f64; 2]) {
     (best.1, best.2, best.3, best.4)
 }
 
+/// `plane` with its sign chosen so that its normal faces the camera centre,
+/// the origin (`d > 0`): negated when `d < 0`, kept when `d >= 0` (a plane
+/// through the origin has no camera side). NaN stays NaN (for
+/// [`plane_frame`] to reject).
+pub fn plane_toward_camera(plane: &[f64; 4]) -> [f64; 4] {
+    if plane[3] < 0.0 {
+        // `0 - c`, not `-c`: a zero component stays +0, so the flipped
+        // plane's frame is the camera-facing plane's, bit for bit.
+        plane.map(|c| 0.0 - c)
+    } else {
+        *plane
+    }
+}
+
 /// The box standing on `plane` that encloses `points` (see the module doc).
 /// Axes: 0 = the footprint's long side, 1 = its short side, 2 = the plane
-/// normal (toward the camera side of the plane); heights below the plane
-/// are clamped to it.
+/// normal toward the camera centre (the origin: `plane` is first turned by
+/// [`plane_toward_camera`], so either sign gives the same box); heights below
+/// the plane are clamped to it.
 ///
 /// # Errors
 /// [`PgError::TooFewPoints`] / [`PgError::Degenerate`] when the footprint
 /// has fewer than three non-collinear projected points; bad plane.
 pub fn plane_aligned_box(points: &[Point3], plane: &[f64; 4]) -> Result<OrientedBox> {
-    let frame = plane_frame(plane)?;
+    let frame = plane_frame(&plane_toward_camera(plane))?;
     let (u, v, top, finite) = project_footprint(points, &frame);
     if !finite {
         return Err(crate::non_finite_error(points, "points"));
@@ -618,6 +647,43 @@ mod tests {
         assert!((a[0].cross(&a[1]) - a[2]).norm() < 1e-12);
         assert!((a[0].dot(&a[1])).abs() < 1e-12);
         assert!(pca(&[[1.0; 3]; 4]).is_err());
+    }
+
+    /// Either sign of a plane gives the same box, standing on the camera's
+    /// side (the sign PCL's viewpoint flip picks); a plane through the origin
+    /// keeps its sign.
+    #[test]
+    fn plane_aligned_box_stands_toward_the_camera_whichever_the_sign() {
+        let pts = rotated_box_cloud();
+        let toward = [0.0, 0.0, -1.0, 1.0];
+        let away = [0.0, 0.0, 1.0, -1.0];
+        let want = plane_aligned_box(&pts, &toward).unwrap();
+        assert!((want.extent[2] - 0.04).abs() < 1e-5, "{:?}", want.extent);
+        assert_eq!(plane_aligned_box(&pts, &away).unwrap(), want);
+        assert_eq!(trimmed_plane_aligned_box(&pts, &away, 0.05).unwrap(), {
+            trimmed_plane_aligned_box(&pts, &toward, 0.05).unwrap()
+        });
+        // Scaled (not unit) normals too.
+        let scaled = [0.0, 0.0, 3.0, -3.0];
+        assert_eq!(plane_aligned_box(&pts, &scaled).unwrap(), want);
+        assert_eq!(plane_toward_camera(&away), toward);
+        assert_eq!(plane_toward_camera(&toward), toward);
+        // Through the origin: as given, both ways.
+        let through = [1.0, 0.0, 0.0, 0.0];
+        assert_eq!(plane_toward_camera(&through), through);
+        let minus = [-1.0, 0.0, 0.0, 0.0];
+        assert_eq!(plane_toward_camera(&minus), minus);
+        let shifted: Vec<Point3> = pts.iter().map(|p| [p[0] + 0.5, p[1], p[2]]).collect();
+        let plus_box = plane_aligned_box(&shifted, &through).unwrap();
+        let minus_box = plane_aligned_box(&shifted, &minus).unwrap();
+        assert!(plus_box.extent[2] > 0.3 && minus_box.extent[2] == 0.0);
+        // The batch follows.
+        let labels = vec![0; pts.len()];
+        let fit = BoxFit::PlaneAligned {
+            plane: away,
+            trim: 0.0,
+        };
+        assert_eq!(cluster_boxes(&pts, &labels, fit).unwrap()[0], Ok(want));
     }
 
     #[test]

@@ -574,8 +574,11 @@ fn segment_plane_sampled(
     }
     if !(opts.max_angle_rad.is_finite() && opts.max_angle_rad >= 0.0) {
         return Err(PgError::invalid(
-            "max_angle",
-            format!("must be finite and >= 0, got {}", opts.max_angle_rad),
+            "max_angle_rad",
+            format!(
+                "must be finite and >= 0 (radians), got {}",
+                opts.max_angle_rad
+            ),
         ));
     }
     if !opts.viewpoint.iter().all(|v| v.is_finite()) {
@@ -675,7 +678,10 @@ fn segment_plane_sampled(
         return if any_nondegenerate {
             Err(PgError::not_found(
                 "segment_plane",
-                "no plane within max_angle of prior_normal",
+                format!(
+                    "no plane within {:.2} degrees (max_angle) of prior_normal",
+                    opts.max_angle_rad.to_degrees()
+                ),
             ))
         } else {
             Err(PgError::degenerate(

@@ -1,15 +1,29 @@
 //! Polygonal-prism crop: the points above the table.
 //!
 //! PCL `ExtractPolygonalPrismData` semantics: a point is kept when its signed
-//! height above the plane (positive on the normal's side, i.e. toward the
-//! camera) lies in `[min_height, max_height]` and its projection onto the
-//! plane falls inside the convex hull polygon. `margin` grows the polygon by
-//! moving every edge outward by that distance (a mitred offset), so objects
-//! standing on the table's rim are not clipped; negative values shrink it.
+//! height above the plane lies in `[min_height, max_height]` and its
+//! projection onto the plane falls inside the convex hull polygon. `margin`
+//! grows the polygon by moving every edge outward by that distance (a mitred
+//! offset), so objects standing on the table's rim are not clipped; negative
+//! values shrink it.
 //!
-//! An optional range-adaptive floor raises `min_height` to `k z^2` for
-//! points at range `z` (the D435's axial noise grows with the square of
-//! the range).
+//! Heights are measured toward the camera: as PCL does (it flips the plane
+//! toward its viewpoint, the origin by default), a plane whose normal faces
+//! away from the camera centre (the origin; `d < 0` for a unit normal) is
+//! flipped first, so both signs of the same plane (Open3D's `segment_plane`
+//! returns either) crop the same points, those on the camera's side. A
+//! plane through the origin (`d == 0`) has no camera side: its sign is kept
+//! as given. Negative heights are below the table (away from the camera):
+//! `[-0.03, -0.005]` is the band 5 mm to 3 cm under it. Only the height is
+//! flipped: the polygon stays in the 2-D frame of the plane as given
+//! ([`crate::hull::plane_frame`]), so a polygon that `plane_hull` returned
+//! for that same plane, of either sign, fits.
+//!
+//! An optional range-adaptive noise floor keeps the band `k z^2` away from
+//! the plane for points at range `z` (the D435's axial noise grows with the
+//! square of the range): for a band reaching above the plane
+//! (`max_height > 0`) it raises `min_height` to `k z^2`; for a band wholly at
+//! or below it (`max_height <= 0`) it lowers `max_height` to `-k z^2`.
 //!
 //! The polygon must be convex and counter-clockwise in the plane frame of
 //! [`crate::hull::plane_frame`] — what [`crate::hull::plane_hull`] returns.
@@ -48,7 +62,9 @@ impl PrismOptions {
     }
 }
 
-/// Indices (ascending) of the points inside the prism.
+/// Indices (ascending) of the points inside the prism; heights are taken
+/// toward the camera centre (the origin) whichever sign `plane` has (see
+/// the module doc).
 ///
 /// # Errors
 /// [`PgError::InvalidArgument`] for a bad plane, fewer than 3 polygon
@@ -60,7 +76,7 @@ pub fn prism_crop(
     polygon: &[[f64; 2]],
     opts: &PrismOptions,
 ) -> Result<Vec<u32>> {
-    let frame = plane_frame(plane)?;
+    let frame = heights_toward_camera(plane_frame(plane)?);
     check_options(opts)?;
     let edges = edge_lines(polygon, opts.margin)?;
     let (candidates, finite) = height_band_candidates(points, &frame, opts);
@@ -68,6 +84,40 @@ pub fn prism_crop(
         return Err(crate::non_finite_error(points, "points"));
     }
     Ok(inside_prism(points, &candidates, &frame, &edges, opts))
+}
+
+/// `frame` with its normal (and `d`) negated when the camera centre, the
+/// origin, is below the plane (`d < 0`), so that heights are positive
+/// toward the camera, as PCL's viewpoint flip makes them. `origin`, `u` and
+/// `v` stay: 2-D coordinates (the polygon's) are those of the plane as
+/// given. (The flipped `(u, v, n)` is left-handed; the crop only takes
+/// heights and 2-D coordinates from it.) A plane through the origin keeps
+/// its sign.
+fn heights_toward_camera(frame: PlaneFrame) -> PlaneFrame {
+    if frame.d < 0.0 {
+        PlaneFrame {
+            n: -frame.n,
+            d: -frame.d,
+            ..frame
+        }
+    } else {
+        frame
+    }
+}
+
+/// The height band `[lo, hi]` a point at range `z` must be in: the options'
+/// band with the noise floor applied on the side of the plane the band is
+/// on (see the module doc).
+#[inline]
+fn band_at(opts: &PrismOptions, z: f64) -> (f64, f64) {
+    let floor = opts.noise_floor_per_m2 * z * z;
+    if floor <= 0.0 {
+        (opts.min_height, opts.max_height)
+    } else if opts.max_height > 0.0 {
+        (opts.min_height.max(floor), opts.max_height)
+    } else {
+        (opts.min_height, opts.max_height.min(-floor))
+    }
 }
 
 simd_dispatch! {
@@ -87,9 +137,8 @@ simd_dispatch! {
             for (k, &i) in chunk.iter().enumerate() {
                 let p = &points[i as usize];
                 let h = frame.height(p);
-                let z = f64::from(p[2]);
-                let floor = opts.min_height.max(opts.noise_floor_per_m2 * z * z);
-                ok[k] = h >= floor && h <= opts.max_height;
+                let (lo, hi) = band_at(opts, f64::from(p[2]));
+                ok[k] = h >= lo && h <= hi;
                 [x[k], y[k]] = frame.to_2d(p);
             }
             let mut depth = [f64::INFINITY; W];
@@ -224,8 +273,15 @@ fn edge_lines(polygon: &[[f64; 2]], margin: f64) -> Result<Vec<[f64; 3]>> {
 fn inside(frame: &PlaneFrame, edges: &[[f64; 3]], p: &Point3, opts: &PrismOptions) -> bool {
     let h = frame.height(p);
     let z = f64::from(p[2]);
-    let floor = opts.min_height.max(opts.noise_floor_per_m2 * z * z);
-    if !(h >= floor && h <= opts.max_height) {
+    let floor = opts.noise_floor_per_m2 * z * z;
+    let ok = if floor <= 0.0 {
+        h >= opts.min_height && h <= opts.max_height
+    } else if opts.max_height > 0.0 {
+        h >= opts.min_height && h >= floor && h <= opts.max_height
+    } else {
+        h >= opts.min_height && h <= opts.max_height && h <= -floor
+    };
+    if !ok {
         return false;
     }
     let [x, y] = frame.to_2d(p);
@@ -305,6 +361,111 @@ mod tests {
         let mut p = pts.clone();
         p[5] = [3e38, -3e38, 3e38];
         assert!(prism_crop(&p, &plane, &poly, &opts).is_ok());
+    }
+
+    /// The convex hull of `corners` projected onto `plane`, in `plane`'s own
+    /// 2-D frame (what `plane_hull` returns for that plane).
+    fn polygon_on(plane: &[f64; 4], corners: &[Point3]) -> Vec<[f64; 2]> {
+        let f = plane_frame(plane).unwrap();
+        let c: Vec<[f64; 2]> = corners.iter().map(|p| f.to_2d(p)).collect();
+        let hull = crate::hull::convex_hull_2d(&c).unwrap();
+        hull.iter().map(|&i| c[i]).collect()
+    }
+
+    /// A square of half-side `r` around the camera axis at depth `z`.
+    fn square_on(plane: &[f64; 4], r: f32, z: f32) -> Vec<[f64; 2]> {
+        polygon_on(plane, &[[-r, -r, z], [r, -r, z], [r, r, z], [-r, r, z]])
+    }
+
+    /// Both signs of a plane crop the points on the camera's side (PCL's
+    /// viewpoint flip), each with the polygon `plane_hull` gives for that
+    /// sign; a plane through the origin keeps the sign it is given.
+    #[test]
+    fn either_sign_of_the_plane_crops_toward_the_camera() {
+        let toward = [0.0, 0.0, -1.0, 0.8];
+        let away = [0.0, 0.0, 1.0, -0.8];
+        let pts = [
+            [0.0, 0.0, 0.75],  // 5 cm above the table, toward the camera
+            [0.01, 0.0, 0.8],  // on it
+            [0.0, 0.01, 0.85], // 5 cm under it
+            [0.5, 0.0, 0.75],  // above, outside the polygon
+        ];
+        let opts = PrismOptions::band(0.01, 0.5);
+        for plane in [toward, away, [0.0, 0.0, 2.0, -1.6]] {
+            let poly = square_on(&plane, 0.2, 0.8);
+            assert_eq!(prism_crop(&pts, &plane, &poly, &opts).unwrap(), vec![0]);
+            // Negative heights are under the table, for either sign too.
+            let below = PrismOptions::band(-0.1, -0.01);
+            assert_eq!(prism_crop(&pts, &plane, &poly, &below).unwrap(), vec![2]);
+        }
+        // Through the origin (d = 0): no camera side, the sign is kept.
+        let wall = [1.0, 0.0, 0.0, 0.0];
+        let minus = [-1.0, 0.0, 0.0, 0.0];
+        let side = [[0.05, 0.0, 1.0], [-0.05, 0.0, 1.0]];
+        let opts = PrismOptions::band(0.01, 0.5);
+        let on_wall = [
+            [0.0f32, -2.0, -2.0],
+            [0.0, 2.0, -2.0],
+            [0.0, 2.0, 2.0],
+            [0.0, -2.0, 2.0],
+        ];
+        let (poly_wall, poly_minus) = (polygon_on(&wall, &on_wall), polygon_on(&minus, &on_wall));
+        assert_eq!(
+            prism_crop(&side, &wall, &poly_wall, &opts).unwrap(),
+            vec![0]
+        );
+        assert_eq!(
+            prism_crop(&side, &minus, &poly_minus, &opts).unwrap(),
+            vec![1]
+        );
+    }
+
+    /// A band below the plane takes the noise floor on its own side (its
+    /// top lowered to `-k z^2`), mirroring a band above: the same points as
+    /// the band above on the mirrored cloud. Without a floor, a negative
+    /// `min_height` is honoured (it was clamped to 0).
+    #[test]
+    fn bands_below_the_plane_mirror_bands_above() {
+        let plane = [0.0, 0.0, -1.0, 1.0];
+        let poly = square_on(&plane, 0.3, 1.0);
+        // Heights -4 cm .. +4 cm, 1 mm apart, at range ~1 m.
+        let above: Vec<Point3> = (0..=80)
+            .map(|i| [0.001 * i as f32, 0.0, 1.0 - (i as f32 - 40.0) * 0.001])
+            .collect();
+        // The same offsets from the plane, on the other side (z mirrored
+        // about the table at z = 1).
+        let mirrored: Vec<Point3> = above.iter().map(|p| [p[0], p[1], 2.0 - p[2]]).collect();
+        let floor = 0.01; // 1 cm at z = 1 m
+        let up = PrismOptions {
+            noise_floor_per_m2: floor,
+            ..PrismOptions::band(0.002, 0.0305)
+        };
+        let down = PrismOptions {
+            noise_floor_per_m2: floor,
+            ..PrismOptions::band(-0.0305, -0.002)
+        };
+        let kept_up = prism_crop(&above, &plane, &poly, &up).unwrap();
+        let kept_down = prism_crop(&mirrored, &plane, &poly, &down).unwrap();
+        assert!(!kept_up.is_empty());
+        // The mirror moves z, so the floor k z^2 differs slightly between a
+        // point and its mirror: compare the heights kept, to a millimetre.
+        let h = |p: &Point3| f64::from(1.0 - p[2]);
+        let hu: Vec<i64> = kept_up
+            .iter()
+            .map(|&i| (h(&above[i as usize]) * 1e3).round() as i64)
+            .collect();
+        let hd: Vec<i64> = kept_down
+            .iter()
+            .map(|&i| (-h(&mirrored[i as usize]) * 1e3).round() as i64)
+            .collect();
+        assert!(hu.iter().all(|&x| (10..=30).contains(&x)), "{hu:?}");
+        assert!(hd.iter().all(|&x| (10..=30).contains(&x)), "{hd:?}");
+        assert!(hu.len().abs_diff(hd.len()) <= 1, "{hu:?} vs {hd:?}");
+        // No floor: a negative min_height keeps points under the plane.
+        let straddle = PrismOptions::band(-0.0205, 0.0205);
+        let kept = prism_crop(&above, &plane, &poly, &straddle).unwrap();
+        assert_eq!(kept.len(), 41, "{kept:?}");
+        assert!(prism_crop(&above, &plane, &poly, &PrismOptions::band(0.02, -0.02)).is_err());
     }
 
     #[test]

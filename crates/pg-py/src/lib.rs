@@ -303,7 +303,8 @@ enum DepthBuf<'py> {
     F32(PyReadonlyArray2<'py, f32>),
 }
 
-/// Borrow a (H, W) uint16 or float32 C-contiguous depth image.
+/// Borrow a (H, W) uint16 or float32 C-contiguous depth image (an
+/// unaligned one is copied; a masked one is refused, see `arrays`).
 fn depth_buffer<'py>(
     py: Python<'py>,
     depth: &Bound<'py, PyAny>,
@@ -311,6 +312,7 @@ fn depth_buffer<'py>(
     let arr = depth
         .cast::<PyUntypedArray>()
         .map_err(|_| invalid("depth", "expected a numpy array of shape (H, W)"))?;
+    arrays::reject_masked(depth, "depth")?;
     if arr.ndim() != 2 {
         return Err(invalid(
             "depth",
@@ -333,9 +335,9 @@ fn depth_buffer<'py>(
         u32::try_from(h).map_err(|_| invalid("depth", "image too tall"))?,
     );
     let buf = if arr.dtype().is_equiv_to(&numpy::dtype::<u16>(py)) {
-        DepthBuf::U16(depth.extract()?)
+        DepthBuf::U16(arrays::aligned(depth)?.extract()?)
     } else if arr.dtype().is_equiv_to(&numpy::dtype::<f32>(py)) {
-        DepthBuf::F32(depth.extract()?)
+        DepthBuf::F32(arrays::aligned(depth)?.extract()?)
     } else {
         return Err(invalid(
             "depth",
@@ -350,12 +352,7 @@ fn depth_buffer<'py>(
 
 impl DepthBuf<'_> {
     fn image(&self) -> PyResult<pg_core::depth::DepthImage<'_>> {
-        let not_contig = || {
-            invalid(
-                "depth",
-                "array must be C-contiguous (use np.ascontiguousarray)",
-            )
-        };
+        let not_contig = || invalid("depth", arrays::NOT_CONTIGUOUS);
         Ok(match self {
             DepthBuf::U16(a) => {
                 pg_core::depth::DepthImage::U16(a.as_slice().map_err(|_| not_contig())?)
@@ -526,6 +523,13 @@ fn segment_plane<'py>(
 ) -> PyResult<PlaneOut<'py>> {
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
+    // Checked here, in the caller's unit: the core sees radians.
+    if !(max_angle_deg.is_finite() && max_angle_deg >= 0.0) {
+        return Err(invalid(
+            "max_angle_deg",
+            format!("must be finite and >= 0 (degrees), got {max_angle_deg}"),
+        ));
+    }
     let opts = pg_core::plane::PlaneOptions {
         distance_threshold,
         max_iterations: count(max_iterations, "max_iterations")?,
@@ -588,10 +592,9 @@ fn convex_hull_2d<'py>(
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let pts = polygon(points, "points")?;
     let hull = run_serial(py, || pg_core::hull::convex_hull_2d(&pts))?;
-    Ok(PyArray1::from_vec(
-        py,
-        hull.into_iter().map(|i| i as u32).collect(),
-    ))
+    let mut out = arrays::try_vec(hull.len(), "points", "the hull")?;
+    out.extend(hull.into_iter().map(|i| i as u32));
+    Ok(PyArray1::from_vec(py, out))
 }
 
 /// 2-D coordinates of points projected onto `plane`, in the basis
@@ -605,20 +608,31 @@ fn plane_coordinates<'py>(
     let p = arrays::points(points, "points")?;
     let pts = p.as_slice("points")?;
     let plane = vector::<4>(plane, "plane")?;
-    let out = run_serial(py, || {
+    let mut out = arrays::try_vec(pts.len(), "points", "the plane coordinates")?;
+    let out = run_serial(py, move || {
         let f = pg_core::hull::plane_frame(&plane)?;
         pg_core::check_finite(pts, "points")?;
-        Ok(pts.iter().map(|q| f.to_2d(q)).collect::<Vec<_>>())
+        out.extend(pts.iter().map(|q| f.to_2d(q)));
+        Ok(out)
     })?;
     rows_out(py, out)
 }
 
 /// Polygonal-prism crop (PCL ExtractPolygonalPrismData): indices of points
 /// whose height above `plane` is in [min_height, max_height] and whose
-/// projection is inside `polygon` (from `plane_hull`) grown by `margin`.
-/// With `noise_sigmas * sigma_per_m2 > 0`, a point at range z must also be
-/// `noise_sigmas * sigma_per_m2 * z^2` above the plane (a floor that follows
-/// the depth noise, `sigma(z) = sigma_per_m2 * z^2`).
+/// projection is inside `polygon` (from `plane_hull` for the same plane)
+/// grown by `margin`. Heights are positive toward the camera centre (the
+/// origin) whichever sign `plane` has: as PCL does, a plane whose normal
+/// faces away (d < 0) is flipped first, so both signs crop the same points
+/// (Open3D's segment_plane returns either). A plane through the origin
+/// (d == 0) keeps the sign given. Negative heights are under the plane:
+/// `min_height=-0.03, max_height=-0.005` takes the points 5 mm to 3 cm
+/// below it. With `noise_sigmas * sigma_per_m2 > 0`, a point at range z
+/// must also be `noise_sigmas * sigma_per_m2 * z^2` from the plane on the
+/// band's side (a floor that follows the depth noise, `sigma(z) =
+/// sigma_per_m2 * z^2`): it raises `min_height` for a band reaching above
+/// the plane (`max_height > 0`), lowers `max_height` for a band at or below
+/// it.
 #[pyfunction]
 #[pyo3(signature = (points, plane, polygon, *, min_height, max_height, margin=0.0, noise_sigmas=0.0, sigma_per_m2=0.0))]
 #[allow(clippy::too_many_arguments)]
@@ -739,8 +753,15 @@ fn box_out<'py>(py: Python<'py>, b: pg_core::pca::OrientedBox) -> PyResult<Pca3<
     ))
 }
 
-/// Box along the PCA axes: `(center (3,), extent (3,), rotation (3, 3))`,
-/// rotation columns = box axes.
+/// Box along the PCA axes of all the points: `(center (3,), extent (3,),
+/// rotation (3, 3))`, rotation columns = box axes. Not Open3D's
+/// `get_oriented_bounding_box`, which takes the PCA of the 3-D convex hull's
+/// vertices: the two agree when the hull vertices have the cloud's
+/// principal axes (an evenly sampled symmetric solid, e.g. a cuboid's
+/// corners and a symmetric grid inside) and differ by up to about 1 cm in
+/// extent on an ordinary camera view (a box seen on three faces). PCA of
+/// all points is deliberate: a few silhouette outliers, which are hull
+/// vertices, do not turn the box.
 #[pyfunction]
 fn pca_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'py>> {
     let p = arrays::points(points, "points")?;
@@ -751,7 +772,10 @@ fn pca_box<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Pca3<'p
 
 /// Box standing on `plane`: minimum-area footprint rectangle (rotating
 /// calipers), height from the plane to the highest point. Axes: long side,
-/// short side, plane normal. Returns `(center, extent, rotation)`.
+/// short side, plane normal toward the camera centre (the origin): a plane
+/// facing away (d < 0) is flipped first, as PCL does, so either sign gives
+/// the same box; a plane through the origin (d == 0) keeps its sign.
+/// Returns `(center, extent, rotation)`.
 /// `trim` in [0, 0.25]: the footprint sides come from the `trim` and
 /// `1 - trim` quantiles of the points along the axes (rescaled, capped by the
 /// hull's), so stray points do not widen the box.
@@ -831,9 +855,10 @@ fn pca_boxes<'py>(
 }
 
 /// `plane_aligned_box` of every cluster `0..=labels.max()` in one call
-/// (noise, -1, ignored): `(centers (K, 3), extents (K, 3), rotations (K, 3,
-/// 3))`; a cluster without a box (fewer than three non-collinear footprint
-/// points) gets NaN rows.
+/// (noise, -1, ignored; `plane` of either sign, turned toward the camera as
+/// there): `(centers (K, 3), extents (K, 3), rotations (K, 3, 3))`; a
+/// cluster without a box (fewer than three non-collinear footprint points)
+/// gets NaN rows.
 #[pyfunction]
 #[pyo3(signature = (points, labels, plane, *, trim=0.0))]
 fn plane_aligned_boxes<'py>(

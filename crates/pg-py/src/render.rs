@@ -3,7 +3,9 @@
 //! of camera poses.
 //!
 //! Numpy contract: vertices `(N, 3)` float32 (float64 converted), triangles
-//! `(T, 3)` of any integer dtype (copied to u32, range-checked), poses
+//! `(T, 3)` of any integer dtype (copied to u32, range-checked; float, bool,
+//! string or object arrays raise `InvalidInputError` naming `triangles`
+//! rather than being truncated to integers), poses
 //! `(4, 4)` / `(M, 4, 4)` float64 row-major rigid transforms. Outputs are new
 //! arrays that own the core's buffers.
 
@@ -11,8 +13,8 @@ use crate::arrays;
 use crate::errors::invalid;
 use crate::{run, run_interruptible};
 use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
-    PyUntypedArray, PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pg_core::depth::Intrinsics;
 use pg_core::render::{Camera, MeshData, Pose, Scene};
@@ -63,8 +65,11 @@ impl RenderScene {
                     )
                 })?;
             let v = arrays::points(&vertices, "vertices")?;
+            let v = v.as_slice("vertices")?;
+            let mut owned = arrays::try_vec(v.len(), "vertices", "the copy")?;
+            owned.extend_from_slice(v);
             data.push(MeshData {
-                vertices: v.as_slice("vertices")?.to_vec(),
+                vertices: owned,
                 triangles: triangle_array(&triangles, i)?,
             });
         }
@@ -175,12 +180,9 @@ impl RenderScene {
             .map(|c| arrays::vector::<3>(c, "centre_cam"))
             .transpose()?
             .unwrap_or([0.05, 0.0, 0.0]);
-        let depth = depth_m.as_slice().map_err(|_| {
-            invalid(
-                "depth_m",
-                "array must be C-contiguous (use np.ascontiguousarray)",
-            )
-        })?;
+        let depth = depth_m
+            .as_slice()
+            .map_err(|_| invalid("depth_m", arrays::NOT_CONTIGUOUS))?;
         let scene = self.inner.clone();
         let mask = run_interruptible(py, move |cancel| {
             scene.shadow_mask_cancellable(&poses, &camera, depth, centre, tolerance_m, cancel)
@@ -197,7 +199,31 @@ impl RenderScene {
     }
 }
 
-/// `(T, 3)` triangle indices of any integer dtype, range-checked into u32.
+/// Rows of a `(T, 3)` integer view into u32 triangles (fallibly reserved,
+/// range-checked).
+fn triangles_from<T>(
+    view: numpy::ndarray::ArrayView2<'_, T>,
+    mesh: usize,
+) -> PyResult<Vec<[u32; 3]>>
+where
+    T: Copy + std::fmt::Display,
+    u32: TryFrom<T>,
+{
+    let to_u32 = |k: T| {
+        u32::try_from(k)
+            .map_err(|_| invalid("triangles", format!("mesh {mesh}: index {k} out of range")))
+    };
+    let mut out = arrays::try_vec(view.nrows(), "triangles", "the uint32 copy")?;
+    for r in view.rows() {
+        out.push([to_u32(r[0])?, to_u32(r[1])?, to_u32(r[2])?]);
+    }
+    Ok(out)
+}
+
+/// `(T, 3)` triangle indices of any integer dtype (signed or unsigned, any
+/// width or byte order), range-checked into u32. Anything else (float,
+/// bool, string, object) is an error: truncating 1.9 to vertex 1 would
+/// render a different mesh.
 fn triangle_array(obj: &Bound<'_, PyAny>, mesh: usize) -> PyResult<Vec<[u32; 3]>> {
     let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
         invalid(
@@ -205,49 +231,52 @@ fn triangle_array(obj: &Bound<'_, PyAny>, mesh: usize) -> PyResult<Vec<[u32; 3]>
             format!("mesh {mesh}: expected a numpy array of shape (T, 3)"),
         )
     })?;
+    arrays::reject_masked(obj, "triangles")?;
     if arr.ndim() != 2 || arr.shape()[1] != 3 {
         return Err(invalid(
             "triangles",
             format!("mesh {mesh}: expected shape (T, 3), got {:?}", arr.shape()),
         ));
     }
-    if let Ok(a) = obj.extract::<PyReadonlyArray2<'_, u32>>() {
-        return Ok(a
-            .as_array()
-            .rows()
-            .into_iter()
-            .map(|r| [r[0], r[1], r[2]])
-            .collect());
+    let kind = arr.dtype().kind();
+    if kind != b'i' && kind != b'u' {
+        return Err(invalid(
+            "triangles",
+            format!(
+                "mesh {mesh}: expected integer vertex indices, got dtype {}",
+                arr.dtype()
+            ),
+        ));
     }
-    let a: PyReadonlyArray2<'_, i64> = match obj.extract::<PyReadonlyArray2<'_, i64>>() {
-        Ok(a) => a,
-        Err(_) => obj
-            .call_method1("astype", ("int64",))?
-            .extract()
-            .map_err(|_| {
-                invalid(
-                    "triangles",
-                    format!(
-                        "mesh {mesh}: expected integer indices, got dtype {}",
-                        arr.dtype()
-                    ),
-                )
-            })?,
-    };
-    let to_u32 = |k: i64| {
-        u32::try_from(k)
-            .map_err(|_| invalid("triangles", format!("mesh {mesh}: index {k} out of range")))
-    };
-    a.as_array()
-        .rows()
-        .into_iter()
-        .map(|r| Ok([to_u32(r[0])?, to_u32(r[1])?, to_u32(r[2])?]))
-        .collect()
+    let obj = &arrays::aligned(obj)?;
+    if let Ok(a) = obj.extract::<PyReadonlyArray2<'_, u32>>() {
+        return triangles_from(a.as_array(), mesh);
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArray2<'_, i64>>() {
+        return triangles_from(a.as_array(), mesh);
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArray2<'_, u64>>() {
+        return triangles_from(a.as_array(), mesh);
+    }
+    // Narrower or non-native integers: widened by numpy (exactly; it raises
+    // MemoryError itself if it cannot allocate).
+    let wide = obj.call_method1("astype", (if kind == b'u' { "uint64" } else { "int64" },))?;
+    if let Ok(a) = wide.extract::<PyReadonlyArray2<'_, i64>>() {
+        return triangles_from(a.as_array(), mesh);
+    }
+    let a: PyReadonlyArray2<'_, u64> = wide.extract().map_err(|_| {
+        invalid(
+            "triangles",
+            format!("mesh {mesh}: cannot read dtype {}", arr.dtype()),
+        )
+    })?;
+    triangles_from(a.as_array(), mesh)
 }
 
 /// One `(4, 4)` float64 pose.
 fn pose(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose> {
-    let a: PyReadonlyArray2<'_, f64> = obj
+    arrays::reject_masked(obj, name)?;
+    let a: PyReadonlyArray2<'_, f64> = arrays::aligned(obj)?
         .extract()
         .map_err(|_| invalid(name, "expected a (4, 4) float64 array"))?;
     let v = a.as_array();
@@ -262,7 +291,8 @@ fn pose(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Pose> {
 
 /// An `(M, 4, 4)` float64 stack of poses.
 fn pose_stack(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose>> {
-    let a: PyReadonlyArray3<'_, f64> = obj
+    arrays::reject_masked(obj, name)?;
+    let a: PyReadonlyArray3<'_, f64> = arrays::aligned(obj)?
         .extract()
         .map_err(|_| invalid(name, "expected an (M, 4, 4) float64 array"))?;
     let v = a.as_array();
@@ -272,9 +302,11 @@ fn pose_stack(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<Pose>> {
             format!("expected shape (M, 4, 4), got {:?}", v.shape()),
         ));
     }
-    Ok((0..v.shape()[0])
-        .map(|m| std::array::from_fn(|r| std::array::from_fn(|c| v[[m, r, c]])))
-        .collect())
+    let mut out = arrays::try_vec(v.shape()[0], name, "the copy")?;
+    out.extend(
+        (0..v.shape()[0]).map(|m| std::array::from_fn(|r| std::array::from_fn(|c| v[[m, r, c]]))),
+    );
+    Ok(out)
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

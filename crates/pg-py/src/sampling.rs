@@ -16,8 +16,25 @@ use pyo3::types::PyDict;
 /// `(indices (Q, 3) int64, weights (Q, 3) float32)` of `three_nn`.
 type NeighboursOut<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f32>>);
 
-fn to_i64(v: Vec<u32>) -> Vec<i64> {
-    v.into_iter().map(i64::from).collect()
+/// Core indices as int64 (ONNX's dtype), in a fallibly reserved buffer
+/// (`name`: the output, for a `MemoryError`).
+fn to_i64(v: Vec<u32>, name: &str) -> PyResult<Vec<i64>> {
+    let mut out = arrays::try_vec(v.len(), name, "the int64 copy")?;
+    out.extend(v.into_iter().map(i64::from));
+    Ok(out)
+}
+
+/// `radius` finite and > 0, or an error naming `name` (the caller's name
+/// for it; the core's would be `radius`).
+fn check_radius(radius: f64, name: &str) -> PyResult<()> {
+    if radius.is_finite() && radius > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            name,
+            format!("must be finite and > 0 (metres), got {radius}"),
+        ))
+    }
 }
 
 /// Farthest-point sampling: indices (M,) int64 of `m` points of `points`
@@ -37,7 +54,7 @@ fn farthest_point_sampling<'py>(
     let idx = run(py, || {
         pg_core::sampling::farthest_point_sampling(pts, m, start_index)
     })?;
-    Ok(PyArray1::from_vec(py, to_i64(idx)))
+    Ok(PyArray1::from_vec(py, to_i64(idx, "indices")?))
 }
 
 /// Ball query: (Q, k) int64 indices into `points` (N, 3) for each of
@@ -60,9 +77,10 @@ fn ball_query<'py>(
     if k == 0 {
         return Err(invalid("k", "must be >= 1"));
     }
+    check_radius(radius_m, "radius_m")?;
     let n_q = qs.len();
     let idx = run(py, || pg_core::sampling::ball_query(pts, qs, radius_m, k))?;
-    PyArray1::from_vec(py, to_i64(idx)).reshape([n_q, k])
+    PyArray1::from_vec(py, to_i64(idx, "groups")?).reshape([n_q, k])
 }
 
 /// Three nearest `known` (K, 3) points of each of `queries` (Q, 3) and
@@ -80,7 +98,7 @@ fn three_nn<'py>(
     let n_q = qs.len();
     let (idx, w) = run(py, || pg_core::sampling::three_nn(kn, qs))?;
     Ok((
-        PyArray1::from_vec(py, to_i64(idx)).reshape([n_q, 3])?,
+        PyArray1::from_vec(py, to_i64(idx, "indices")?).reshape([n_q, 3])?,
         PyArray1::from_vec(py, w).reshape([n_q, 3])?,
     ))
 }
@@ -97,7 +115,7 @@ fn nearest_neighbour<'py>(
     let q = arrays::points(queries, "queries")?;
     let (kn, qs) = (k.as_slice("known")?, q.as_slice("queries")?);
     let idx = run(py, || pg_core::sampling::nearest_index(kn, qs))?;
-    Ok(PyArray1::from_vec(py, to_i64(idx)))
+    Ok(PyArray1::from_vec(py, to_i64(idx, "indices")?))
 }
 
 /// All PointNet++ indices for a batch of objects in one call: `points`
@@ -120,12 +138,9 @@ fn pointnet_indices<'py>(
             format!("expected shape (B, N, 3), got {shape:?}"),
         ));
     }
-    let flat = points.as_slice().map_err(|_| {
-        invalid(
-            "points",
-            "array must be C-contiguous (use np.ascontiguousarray)",
-        )
-    })?;
+    let flat = points
+        .as_slice()
+        .map_err(|_| invalid("points", arrays::NOT_CONTIGUOUS))?;
     let all = pg_core::as_points(flat, "points").map_err(crate::errors::to_py)?;
     let (b, n) = (shape[0], shape[1]);
     let objects: Vec<&[pg_core::Point3]> = (0..b).map(|i| &all[i * n..(i + 1) * n]).collect();
@@ -134,23 +149,27 @@ fn pointnet_indices<'py>(
     let d = PyDict::new(py);
     let mut sizes = vec![n];
     sizes.extend(lv.iter().map(|l| l.m));
+    // Each output gathered over objects into one fallibly reserved buffer.
+    fn gather<T: Copy, U: From<T>>(parts: Vec<&[T]>, name: &str) -> PyResult<Vec<U>> {
+        let len = parts.iter().map(|p| p.len()).sum();
+        let mut v = arrays::try_vec(len, name, "the batch")?;
+        for p in parts {
+            v.extend(p.iter().map(|&x| U::from(x)));
+        }
+        Ok(v)
+    }
     for (l, level) in lv.iter().enumerate() {
-        let centers: Vec<i64> = out
-            .iter()
-            .flat_map(|o| o.centers[l].iter().map(|&i| i64::from(i)))
-            .collect();
-        let groups: Vec<i64> = out
-            .iter()
-            .flat_map(|o| o.groups[l].iter().map(|&i| i64::from(i)))
-            .collect();
-        let fp_index: Vec<i64> = out
-            .iter()
-            .flat_map(|o| o.fp_index[l].iter().map(|&i| i64::from(i)))
-            .collect();
-        let fp_weight: Vec<f32> = out
-            .iter()
-            .flat_map(|o| o.fp_weight[l].iter().copied())
-            .collect();
+        let centers: Vec<i64> = gather(
+            out.iter().map(|o| &o.centers[l][..]).collect(),
+            "sa_centers",
+        )?;
+        let groups: Vec<i64> = gather(out.iter().map(|o| &o.groups[l][..]).collect(), "sa_groups")?;
+        let fp_index: Vec<i64> =
+            gather(out.iter().map(|o| &o.fp_index[l][..]).collect(), "fp_index")?;
+        let fp_weight: Vec<f32> = gather(
+            out.iter().map(|o| &o.fp_weight[l][..]).collect(),
+            "fp_weight",
+        )?;
         d.set_item(
             format!("sa{}_centers", l + 1),
             PyArray1::from_vec(py, centers).reshape([b, level.m])?,
@@ -205,11 +224,24 @@ fn level_list(levels: &Bound<'_, PyAny>) -> PyResult<Vec<pg_core::sampling::Leve
             let radius: f64 = radius
                 .extract()
                 .map_err(|_| bad(format!("level {i}: radius is not a number")))?;
-            Ok(pg_core::sampling::Level {
-                m: count(int_arg(m)?, &format!("levels[{i}].m"))?,
-                radius,
-                k: count(int_arg(k)?, &format!("levels[{i}].k"))?,
-            })
+            // Checked here so that the message names the level: the core's
+            // would name a bare `radius`, `k` or `m`.
+            check_radius(radius, &format!("levels[{i}].radius"))?;
+            let m: usize = count(int_arg(m)?, &format!("levels[{i}].m"))?;
+            if m == 0 {
+                return Err(invalid(&format!("levels[{i}].m"), "must be >= 1"));
+            }
+            let k: usize = count(int_arg(k)?, &format!("levels[{i}].k"))?;
+            if !(1..=pg_core::sampling::MAX_GROUP).contains(&k) {
+                return Err(invalid(
+                    &format!("levels[{i}].k"),
+                    format!(
+                        "must be in 1..={} (points per group), got {k}",
+                        pg_core::sampling::MAX_GROUP
+                    ),
+                ));
+            }
+            Ok(pg_core::sampling::Level { m, radius, k })
         })
         .collect()
 }
