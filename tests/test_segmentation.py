@@ -342,3 +342,85 @@ def test_a_handle_lying_flat_is_measured_across_its_width(seed, yaw_deg):
     assert abs(width - 0.014) < 0.0015, width
     axis = (points[1] - points[0]) / width
     assert abs(axis @ np.array([c, s, 0.0])) > np.cos(np.radians(20.0)), axis  # across
+
+
+def test_a_handle_wider_than_a_hand_holds_falls_back_to_the_simple_grasp(mug_frame):
+    """A segmenter that takes a body for the handle (a pan's rim, an upright drill's
+    body) gave handle-mode grasps 5-12 cm wide, where handles are at most about 5 cm
+    across: such a grasp is the object's simple-mode one instead."""
+    cfg = PipelineConfig()
+    cfg.handle.mode = "auto"
+    everything = _BadSegmenter(lambda objs: [np.ones(len(o.points), np.uint8) for o in objs])
+    frame = Pipeline(cfg, segmenter=everything).process(
+        mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
+    )
+    body = max(frame.objects, key=lambda o: o.n_points)
+    assert body.width > cfg.handle.max_handle_width_m  # the mug's body, 7.5 cm across
+    assert body.mode == "simple"
+    # Narrow enough, the same prediction is a handle grasp.
+    cfg.handle.max_handle_width_m = 0.2
+    frame = Pipeline(cfg, segmenter=everything).process(
+        mug_frame.depth_m, INTR, gravity=mug_frame.gt["gravity_cam_mps2"], depth_scale=1.0
+    )
+    assert max(frame.objects, key=lambda o: o.n_points).mode == "handle"
+
+
+def test_a_speck_among_scattered_predictions_is_not_a_handle():
+    """28 isolated predicted points and a 5-point speck pass the count and fraction
+    gates; DBSCAN keeps only the speck, and a 0.5 mm handle grasp came out of it (a
+    full closure). The cluster the grasp is made on needs min_handle_points itself."""
+    from pointgrasp.pipeline import handle_grasp
+
+    rng = np.random.default_rng(0)
+    plane = np.array([0.0, 0.0, -1.0, 0.5])  # a table at z = 0.5 m, facing the camera
+    body = rng.uniform([-0.04, -0.04, 0.42], [0.04, 0.04, 0.49], size=(500, 3))
+    grid = np.linspace(-0.04, 0.04, 7)
+    scattered = np.stack(np.meshgrid(grid, grid[::2], [0.45]), -1).reshape(-1, 3)
+    speck = np.array([0.0, 0.0, 0.43]) + rng.normal(0, 0.0005, (5, 3))
+    pts = np.vstack([body, scattered, speck]).astype(np.float32)
+    mask = np.zeros(len(pts), bool)
+    mask[len(body) :] = True
+    cfg = PipelineConfig()
+    assert mask.sum() >= cfg.handle.min_handle_points
+    assert mask.mean() >= cfg.handle.min_handle_fraction
+    args = dict(eps_m=cfg.handle.dbscan_eps_m, min_points=cfg.handle.dbscan_min_points)
+    assert handle_grasp(pts, mask, plane, **args) is not None  # the default: any 4
+    assert handle_grasp(pts, mask, plane, **args, min_cluster_points=30) is None
+
+
+def test_train_eval_only_checks_its_arguments_before_rendering(tmp_path, capsys):
+    """A missing --model was found after minutes of rendering, with a traceback; a
+    corrupt cached split and a --data-dir that is a file gave tracebacks too."""
+    from pointgrasp.cli import main
+
+    data = tmp_path / "data"
+    frames = ["--test-frames", "1", "--heldout-frames", "1"]
+    missing = str(tmp_path / "missing.onnx")
+    assert main(["train", "--eval-only", "--data-dir", str(data), *frames, "--model", missing]) == 2
+    assert "missing.onnx: handle model not found" in capsys.readouterr().err
+    assert not data.exists()  # nothing was rendered
+    data.mkdir()
+    (data / "test_ycb.npz").write_bytes(b"junk")
+    assert main(["train", "--eval-only", "--data-dir", str(data), *frames]) == 2
+    assert "test_ycb.npz: cannot read this cached split" in capsys.readouterr().err
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    assert main(["train", "--eval-only", "--data-dir", str(a_file), *frames]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_a_cached_split_is_reused_only_for_the_same_frame_count(tmp_path, capsys):
+    """A split cached from 0 frames was reused by a later run asking for 300: empty
+    tables, exit status 0."""
+    from pointgrasp.train.cli import _split
+    from pointgrasp.train.data import rendered_frames_of
+
+    path = tmp_path / "test_heldout.npz"
+    assert len(_split(tmp_path, "test_heldout", 0)) == 0
+    assert rendered_frames_of(path) == 0
+    one = _split(tmp_path, "test_heldout", 1)
+    assert len(one) > 0 and rendered_frames_of(path) == 1
+    assert "was rendered from 0 frames, not 1" in capsys.readouterr().err
+    again = _split(tmp_path, "test_heldout", 1)  # now from the cache
+    assert len(again) == len(one)
+    assert "clouds from" in capsys.readouterr().err

@@ -146,10 +146,19 @@ class HandleConfig:
     #: with a compact handle are gripped on it (mode "handle").
     mode: str = "simple"
     model_path: str | None = None
+    #: Predicted handle points needed, in all and in the largest DBSCAN cluster
+    #: of them (the one the grasp is made on).
     min_handle_points: int = 30
+    #: ... and as a fraction of the object's points.
     min_handle_fraction: float = 0.05
     dbscan_eps_m: float = 0.01
     dbscan_min_points: int = 5
+    #: A handle-mode grasp wider than this falls back to the object's simple-mode
+    #: grasp. Handles made for a hand are at most about 5 cm across (a power
+    #: drill's grip: 4.4 cm); a wider chord is the segmenter taking body points for
+    #: the handle (a pan's rim: 5-7 cm, 10 cm from the real handle; an upright
+    #: drill's body: 10-12 cm).
+    max_handle_width_m: float = 0.06
 
 
 @dataclass
@@ -190,6 +199,7 @@ class PipelineConfig:
             "cluster.min_points": self.cluster.min_points,
             "handle.dbscan_eps_m": self.handle.dbscan_eps_m,
             "handle.dbscan_min_points": self.handle.dbscan_min_points,
+            "handle.max_handle_width_m": self.handle.max_handle_width_m,
         }
         for name, v in positive.items():
             if v <= 0:

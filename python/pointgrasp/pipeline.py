@@ -214,7 +214,13 @@ HANDLE_CONTACT_CONE_DEG = 20.0
 
 
 def handle_grasp(
-    points: F32, handle_mask: npt.NDArray[np.bool_], plane: F64, *, eps_m: float, min_points: int
+    points: F32,
+    handle_mask: npt.NDArray[np.bool_],
+    plane: F64,
+    *,
+    eps_m: float,
+    min_points: int,
+    min_cluster_points: int = 4,
 ) -> tuple[F64, F64, float, int] | None:
     """The paper's handle rule: DBSCAN-denoised handle points → PCA → a
     point along the minor axis from the handle centroid, and its mirror about the
@@ -232,7 +238,9 @@ def handle_grasp(
     handle (a mug's loop), which tilted the axis (|axis . n| 0.47 at the 90th
     percentile on the YCB handle objects) and measured part of the handle's
     height as its width. Returns (grasp_points (2,3), handle_centroid, width,
-    handle_point_count) or None without a usable handle.
+    handle_point_count) or None without a usable handle: fewer than
+    ``min_cluster_points`` in the largest DBSCAN cluster, the one the grasp is made
+    on (a 5-point speck among scattered predictions made a 0.5 mm "handle").
     """
     hp = np.ascontiguousarray(points[handle_mask])
     if len(hp) < max(min_points, 4):
@@ -240,7 +248,10 @@ def handle_grasp(
     labels = g.dbscan(hp, eps_m, min_points)
     if (labels >= 0).sum() < 4:
         return None
-    largest = np.bincount(labels[labels >= 0]).argmax()
+    sizes = np.bincount(labels[labels >= 0])
+    largest = sizes.argmax()
+    if sizes[largest] < max(min_cluster_points, 4):
+        return None
     hp = np.ascontiguousarray(hp[labels == largest])
     try:
         centroid, _, _ = g.pca(hp)
@@ -602,8 +613,11 @@ class Pipeline:
                     plane,
                     eps_m=cfg.handle.dbscan_eps_m,
                     min_points=cfg.handle.dbscan_min_points,
+                    min_cluster_points=cfg.handle.min_handle_points,
                 )
-                if hg is not None:
+                # As narrow as a handle, or it is body points taken for the handle
+                # (see the config): the object's simple-mode grasp instead.
+                if hg is not None and hg[2] <= cfg.handle.max_handle_width_m:
                     gp, hc, width, hcount = hg
                     axis = _unit(gp[1] - gp[0])
                     return ObjectResult(

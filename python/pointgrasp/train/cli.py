@@ -3,7 +3,8 @@
 Stages (each cached in ``--data-dir``, so a rerun resumes):
 
 1. data: ``train.npz``, ``test_ycb.npz``, ``test_heldout.npz`` rendered
-   with :func:`pointgrasp.train.data.generate_split` when missing;
+   with :func:`pointgrasp.train.data.generate_split` when missing or rendered
+   from another number of frames than asked;
 2. training (:func:`pointgrasp.train.trainer.train`, PyTorch);
 3. ONNX export (:func:`pointgrasp.train.export.export_onnx`) and the parity
    gate: max |logit(PyTorch) − logit(ONNX Runtime)| < 1e-4 on real inputs,
@@ -23,6 +24,7 @@ import json
 import math
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -116,20 +118,34 @@ def _focus(names: str | None) -> tuple[str, ...]:
     return tuple(n.strip() for n in names.split(",") if n.strip())
 
 
+class TrainCliError(Exception):
+    """A bad argument or unreadable file: reported in one line, exit status 2."""
+
+
 def _split(data_dir: Path, split: str, frames: int, focus: tuple[str, ...] = ()) -> Any:
-    """A split from its cache file, rendered first when missing. A
-    ``train_focus`` split aimed at other than the default objects is cached
-    under a name listing them."""
-    from pointgrasp.train.data import FOCUS_HANDLE, generate_split, load_split
+    """A split from its cache file when that was rendered from the same number of
+    frames, rendered (and cached) otherwise. A ``train_focus`` split aimed at other
+    than the default objects is cached under a name listing them."""
+    from pointgrasp.train.data import FOCUS_HANDLE, generate_split, load_split, rendered_frames_of
 
     name = split
     if split == "train_focus" and focus and tuple(focus) != FOCUS_HANDLE:
         name = f"{split}-{'+'.join(focus)}"
     path = data_dir / f"{name}.npz"
     if path.is_file():
-        data = load_split(path)
-        _log(f"{name}: {len(data)} clouds from {path}")
-        return data
+        try:
+            cached = rendered_frames_of(path)
+            data = load_split(path) if cached == frames else None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise TrainCliError(
+                f"{path}: cannot read this cached split ({exc}); delete it to render it again"
+            ) from exc
+        if data is not None:
+            _log(f"{name}: {len(data)} clouds from {path}")
+            return data
+        _log(
+            f"{name}: {path} was rendered from {'an unknown number of' if cached is None else cached} frames, not {frames}"
+        )
     _log(f"{name}: rendering {frames} frames into {path}")
 
     def progress(i: int, n: int, t: float) -> None:
@@ -143,21 +159,38 @@ def _split(data_dir: Path, split: str, frames: int, focus: tuple[str, ...] = ())
         progress=progress,
         focus=focus or FOCUS_HANDLE,
     )
-    data.save(path)
+    data.save(path, rendered_frames=frames)
     return data
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from pointgrasp.segmentation import MODEL_PATH
+    from pointgrasp.segmentation import ModelError
+
+    try:
+        return _run_train(args)
+    except (TrainCliError, ModelError) as exc:
+        _log(f"pointgrasp train: error: {exc}")
+        return 2
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from pointgrasp.segmentation import MODEL_PATH, OnnxPartSegmenter
     from pointgrasp.train.evaluate import evaluate, format_table
 
     data_dir = Path(args.data_dir)
+    # Everything that can be checked is, before minutes of rendering.
+    if data_dir.exists() and not data_dir.is_dir():
+        raise TrainCliError(f"--data-dir {data_dir} is a file, not a folder")
+    model_path = Path(args.model) if args.model else MODEL_PATH
+    if args.eval_only:
+        OnnxPartSegmenter(model_path).load()  # ModelError: missing, corrupt, wrong shape
+    elif args.init and not Path(args.init).is_file():
+        raise TrainCliError(f"--init {args.init}: no such file")
     tests = {
         "test_ycb": _split(data_dir, "test_ycb", args.test_frames),
         "test_heldout": _split(data_dir, "test_heldout", args.heldout_frames),
     }
     record: dict[str, Any] = {}
-    model_path = Path(args.model) if args.model else MODEL_PATH
     if not args.eval_only:
         try:
             import torch

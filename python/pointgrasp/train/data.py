@@ -319,12 +319,23 @@ class CropSet:
             np.concatenate([s.frame for s in sets]),
         )
 
-    def save(self, path: str | os.PathLike[str]) -> None:
+    def save(self, path: str | os.PathLike[str], *, rendered_frames: int | None = None) -> None:
+        """Write the set; ``rendered_frames``, the number of frames it was rendered
+        from, is kept with it (:func:`rendered_frames_of`) so that a cache is only
+        reused for the same number (frames without a cloud leave no trace in it)."""
         Path(path).parent.mkdir(parents=True, exist_ok=True)
+        extra = {} if rendered_frames is None else {"rendered_frames": np.int64(rendered_frames)}
         np.savez_compressed(
             path, points=self.points, labels=self.labels, offsets=self.offsets, planes=self.planes,
             names=self.names, sources=self.sources, handle_width_m=self.handle_width_m, frame=self.frame,
+            **extra,
         )  # fmt: skip
+
+
+def rendered_frames_of(path: str | os.PathLike[str]) -> int | None:
+    """The frame count a split file was saved with, or None (saved without one)."""
+    with np.load(path) as z:
+        return int(z["rendered_frames"]) if "rendered_frames" in z.files else None
 
 
 def load_split(path: str | os.PathLike[str]) -> CropSet:

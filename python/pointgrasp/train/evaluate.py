@@ -137,8 +137,13 @@ def evaluate(
             if not (_usable(g, cfg) and _usable(pr, cfg)):
                 continue
             eps, min_pts = cfg.handle.dbscan_eps_m, cfg.handle.dbscan_min_points
-            hg_p = handle_grasp(pts, pr, plane, eps_m=eps, min_points=min_pts)
-            hg_g = handle_grasp(pts, g, plane, eps_m=eps, min_points=min_pts)
+            least = cfg.handle.min_handle_points
+            hg_p = handle_grasp(
+                pts, pr, plane, eps_m=eps, min_points=min_pts, min_cluster_points=least
+            )
+            hg_g = handle_grasp(
+                pts, g, plane, eps_m=eps, min_points=min_pts, min_cluster_points=least
+            )
             if hg_p is None or hg_g is None:
                 continue
             w_synth = float(data.handle_width_m[i])
