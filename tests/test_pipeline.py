@@ -381,3 +381,81 @@ def test_objects_a_little_apart_stay_apart_at_grazing_angles(gap_m, behind):
     assert len(result.objects) == 2
     for _shape, o, true in _match(result, cans, cam):
         assert abs(o.width - true) < 2e-3
+
+
+def _ring(radius, z_lo, z_hi, n, rng, arc=(0.0, 2 * math.pi)):
+    a = rng.uniform(*arc, n)
+    return np.stack([radius * np.cos(a), radius * np.sin(a), rng.uniform(z_lo, z_hi, n)], 1)
+
+
+def test_the_inside_of_a_cup_is_part_of_the_cup():
+    """Seen from above, a cup's inner wall and bottom are 13-14 mm from its outside (the
+    rim's top in the stereo shadow): DBSCAN made them two more objects, 8 and 2.6 cm
+    "wide", inside an 8 cm mug."""
+    from pointgrasp.pipeline import merge_contained
+
+    rng = np.random.default_rng(0)
+    table = np.array([0.0, 0.0, 1.0, 0.0])  # z up, the table at z = 0
+    outside = np.vstack(
+        [
+            _ring(0.04, 0.0, 0.08, 1500, rng, (math.pi, 2 * math.pi)),  # the near wall
+            _ring(0.04, 0.079, 0.08, 800, rng),  # the rim, all round
+        ]
+    )
+    inner_wall = _ring(0.036, 0.005, 0.07, 600, rng, (0.2, math.pi - 0.2))  # the far inside
+    r = 0.03 * np.sqrt(rng.uniform(0, 1, 300))
+    a = rng.uniform(0, 2 * math.pi, 300)
+    bottom = np.stack([r * np.cos(a), r * np.sin(a), np.full(300, 0.004)], 1)
+    pts = np.vstack([outside, inner_wall, bottom]).astype(np.float32)
+    labels = np.repeat(np.array([0, 1, 2], np.int32), [len(outside), len(inner_wall), 300])
+    assert (merge_contained(pts, labels, table) == 0).all()
+
+
+def test_stacked_objects_and_an_object_by_a_concave_one_stay_apart():
+    from pointgrasp.pipeline import merge_contained
+
+    rng = np.random.default_rng(1)
+    table = np.array([0.0, 0.0, 1.0, 0.0])
+    # A 4 cm box on a 10 cm one: inside its footprint, but above its top.
+    big = np.column_stack([rng.uniform(-0.05, 0.05, (2000, 2)), np.full(2000, 0.05)])
+    small = np.column_stack([rng.uniform(-0.02, 0.02, (400, 2)), rng.uniform(0.05, 0.09, 400)])
+    pts = np.vstack([big, small]).astype(np.float32)
+    labels = np.repeat(np.array([0, 1], np.int32), [2000, 400])
+    np.testing.assert_array_equal(merge_contained(pts, labels, table), labels)
+    # A coin inside a banana's curve (inside its hull, lower, but not surrounded by it).
+    banana = _ring(0.06, 0.0, 0.03, 2000, rng, (0.0, math.pi))
+    coin = np.column_stack(
+        [rng.uniform(-0.01, 0.01, (200, 2)) + np.array([0.0, 0.03]), np.full(200, 0.003)]
+    )
+    pts = np.vstack([banana, coin]).astype(np.float32)
+    labels = np.repeat(np.array([0, 1], np.int32), [2000, 200])
+    np.testing.assert_array_equal(merge_contained(pts, labels, table), labels)
+    # Noise (-1) stays noise, and one cluster is left alone.
+    one = np.zeros(2000, np.int32)
+    one[:5] = -1
+    np.testing.assert_array_equal(merge_contained(big.astype(np.float32), one, table), one)
+
+
+def test_an_open_mug_seen_from_above_is_one_object(ycb_root):
+    """The YCB mug at 60 deg elevation: three objects (outside, inner wall, inner
+    bottom) before the containment merge."""
+    from pointgrasp.synth.geometry import look_at
+    from pointgrasp.synth.scene import load_ycb, render_frame, scene_from_objects
+
+    model = load_ycb("025_mug", ycb_root)
+    yaw, el = math.radians(135), math.radians(60)
+    pose = np.eye(4)
+    pose[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    aim = np.array([0.0, 0.0, 0.03])
+    eye = aim + 0.35 * np.array([0.0, -math.cos(el), math.sin(el)])
+    frame = render_frame(
+        scene_from_objects([(model, pose)]),
+        look_at(eye, aim),
+        intrinsics=INTR,
+        rng=np.random.default_rng(195),
+    )
+    result = Pipeline().process(
+        frame.depth_m, INTR, gravity=frame.gt["gravity_cam_mps2"], depth_scale=1.0
+    )
+    assert len(result.objects) == 1, [(o.width, o.n_points) for o in result.objects]
+    assert 0.075 < result.objects[0].width < 0.095  # across the body (8 cm) and rim

@@ -286,6 +286,72 @@ def handle_grasp(
     return points, centroid, float(np.linalg.norm(points[1] - points[0])), len(hp)
 
 
+#: A cluster is part of a bigger one around it (the inside of a cup) when this
+#: fraction of its points lies inside the bigger one's footprint hull, ...
+CONTAINED_FRACTION = 0.9
+#: ... it reaches no higher than the bigger one's top plus this ...
+CONTAINED_TOP_TOLERANCE_M = 0.005
+#: ... and the bigger one's points surround its centre on the table, with no
+#: angular gap wider than this (a banana's concave side or a hammer's head leaves
+#: a half-plane open around a small object lying next to it).
+CONTAINED_MAX_GAP_DEG = 120.0
+
+
+def merge_contained(
+    points: F32, labels: npt.NDArray[np.int32], plane: F64
+) -> npt.NDArray[np.int32]:
+    """Clusters that are the inside of a container, relabelled as the container.
+
+    An open cup or bowl seen from above shows its inner wall and bottom over the
+    near rim, 13-14 mm from its outside (the rim's top lies in the stereo shadow):
+    DBSCAN makes them separate objects, 8 cm and 2.6 cm "wide" inside an 8 cm
+    mug. Objects cannot interpenetrate, so a cluster whose footprint lies inside a
+    bigger cluster's footprint (:data:`CONTAINED_FRACTION`), that is no higher than
+    it (an object stacked on another rises above it) and that it surrounds on the
+    table (:data:`CONTAINED_MAX_GAP_DEG`) is part of it. Smallest first, so a cup's
+    bottom joins its inner wall and both join the cup.
+
+    O(K^2 (n + h)) for K clusters of n points and hulls of h vertices.
+    """
+    ids, sizes = np.unique(labels[labels >= 0], return_counts=True)
+    if len(ids) < 2:
+        return labels
+    n = _unit(np.asarray(plane[:3], dtype=np.float64))
+    height = points.astype(np.float64) @ n + plane[3] / float(np.linalg.norm(plane[:3]))
+    flat = g.plane_coordinates(points, plane)
+    members = {int(k): np.flatnonzero(labels == k) for k in ids}
+    hulls: dict[int, F64] = {}
+    for k, idx in members.items():
+        try:
+            hulls[k] = flat[idx][g.convex_hull_2d(np.ascontiguousarray(flat[idx]))]
+        except DegenerateInputError:
+            continue  # collinear: no area to hold anything
+    top = {k: float(np.percentile(height[idx], 99)) for k, idx in members.items()}
+    out = labels.copy()
+    order = [int(k) for k in ids[np.argsort(sizes, kind="stable")]]
+    for i, small in enumerate(order):
+        inner = flat[members[small]]
+        for big in order[i + 1 :]:
+            hull = hulls.get(big)
+            if hull is None or top[small] > top[big] + CONTAINED_TOP_TOLERANCE_M:
+                continue
+            edge = np.roll(hull, -1, axis=0) - hull
+            rel = inner[:, None, :] - hull[None, :, :]
+            cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
+            inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
+            if inside.mean() < CONTAINED_FRACTION:
+                continue
+            around = flat[members[big]] - inner.mean(axis=0)
+            angles = np.sort(np.arctan2(around[:, 1], around[:, 0]))
+            gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
+            if math.degrees(float(gaps.max())) > CONTAINED_MAX_GAP_DEG:
+                continue
+            out[out == small] = big
+            members[big] = np.concatenate([members[big], members[small]])
+            break
+    return out
+
+
 class Pipeline:
     """Depth frame → :class:`FrameResult`. Reuse one instance across frames."""
 
@@ -435,7 +501,9 @@ class Pipeline:
                 intrinsics.fx,
                 above_pts[:, 2],
             )
-            labels = g.dbscan(above_pts, eps_m, cfg.cluster.min_points)
+            labels = merge_contained(
+                above_pts, g.dbscan(above_pts, eps_m, cfg.cluster.min_points), plane
+            )
             t = lap("cluster", t)
             clouds = self._recover(
                 depth,
