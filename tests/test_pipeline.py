@@ -434,6 +434,8 @@ def test_stacked_objects_and_an_object_by_a_concave_one_stay_apart():
     one = np.zeros(2000, np.int32)
     one[:5] = -1
     np.testing.assert_array_equal(merge_contained(big.astype(np.float32), one, table), one)
+    nothing = np.zeros((0, 3), np.float32)
+    assert len(merge_contained(nothing, np.zeros(0, np.int32), table)) == 0
 
 
 def test_an_open_mug_seen_from_above_is_one_object(ycb_root):

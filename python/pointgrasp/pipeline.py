@@ -295,6 +295,9 @@ CONTAINED_TOP_TOLERANCE_M = 0.005
 #: angular gap wider than this (a banana's concave side or a hammer's head leaves
 #: a half-plane open around a small object lying next to it).
 CONTAINED_MAX_GAP_DEG = 120.0
+#: Points of each cluster the hull and angular tests look at, at most (evenly
+#: spaced in cluster order: the share inside and the widest gap barely move).
+CONTAINED_SAMPLE = 512
 
 
 def merge_contained(
@@ -311,43 +314,88 @@ def merge_contained(
     table (:data:`CONTAINED_MAX_GAP_DEG`) is part of it. Smallest first, so a cup's
     bottom joins its inner wall and both join the cup.
 
-    O(K^2 (n + h)) for K clusters of n points and hulls of h vertices.
+    O(n log n) for the n points (a sort by cluster), then per pair of clusters
+    scalar tests first (their tops, their bounding rectangles' overlap); only a
+    pair that passes those runs the hull and angular tests, on at most
+    :data:`CONTAINED_SAMPLE` points of each side.
     """
-    ids, sizes = np.unique(labels[labels >= 0], return_counts=True)
+    if len(labels) < 2:
+        return labels
+    order = np.argsort(labels, kind="stable")
+    sorted_labels = labels[order]
+    change = np.empty(len(labels), dtype=bool)
+    change[0] = True
+    np.not_equal(sorted_labels[1:], sorted_labels[:-1], out=change[1:])
+    starts = np.flatnonzero(change)
+    keep = sorted_labels[starts] >= 0  # not the noise run
+    ends = np.append(starts[1:], len(labels))[keep]
+    starts, ids = starts[keep], sorted_labels[starts[keep]]
     if len(ids) < 2:
         return labels
+    # np.take: a third of the time of fancy indexing on (N, 3) rows.
+    by_cluster = np.take(points, order, axis=0)
     n = _unit(np.asarray(plane[:3], dtype=np.float64))
-    height = points.astype(np.float64) @ n + plane[3] / float(np.linalg.norm(plane[:3]))
-    flat = g.plane_coordinates(points, plane)
-    members = {int(k): np.flatnonzero(labels == k) for k in ids}
-    hulls: dict[int, F64] = {}
-    for k, idx in members.items():
-        try:
-            hulls[k] = flat[idx][g.convex_hull_2d(np.ascontiguousarray(flat[idx]))]
-        except DegenerateInputError:
-            continue  # collinear: no area to hold anything
-    top = {k: float(np.percentile(height[idx], 99)) for k, idx in members.items()}
+    # f32 heights: compared with a 5 mm tolerance.
+    height = by_cluster @ n.astype(np.float32) + np.float32(plane[3] / np.linalg.norm(plane[:3]))
+    flat = g.plane_coordinates(by_cluster, plane)
+    # Per cluster, in one pass each: its top and its bounding rectangle on the table.
+    top = np.maximum.reduceat(height, starts)
+    lo = np.minimum.reduceat(flat, starts, axis=0)
+    hi = np.maximum.reduceat(flat, starts, axis=0)
+    # Python floats from here on: the pair loop is scalar work, where numpy's
+    # per-call overhead (micro-seconds) would be most of its time.
+    members = {int(k): [(int(a), int(b))] for k, a, b in zip(ids, starts, ends)}
+    tops = dict(zip(ids.tolist(), top.tolist()))
+    box = {k: (*a, *b) for k, a, b in zip(ids.tolist(), lo.tolist(), hi.tolist())}
+    hulls: dict[int, F64 | None] = {}
+
+    def sample(k: int) -> F64:
+        pts = np.concatenate([flat[a:b] for a, b in members[k]])
+        return pts[:: max(1, len(pts) // CONTAINED_SAMPLE)]
+
+    def hull_of(k: int) -> F64 | None:
+        if k not in hulls:
+            pts = np.ascontiguousarray(sample(k))
+            try:
+                hulls[k] = pts[g.convex_hull_2d(pts)]
+            except DegenerateInputError:
+                hulls[k] = None  # collinear: no area to hold anything
+        return hulls[k]
+
     out = labels.copy()
-    order = [int(k) for k in ids[np.argsort(sizes, kind="stable")]]
-    for i, small in enumerate(order):
-        inner = flat[members[small]]
-        for big in order[i + 1 :]:
-            hull = hulls.get(big)
-            if hull is None or top[small] > top[big] + CONTAINED_TOP_TOLERANCE_M:
+    by_size = ids[np.argsort(ends - starts, kind="stable")].tolist()
+    for i, small in enumerate(by_size):
+        sx0, sy0, sx1, sy1 = box[small]
+        for big in by_size[i + 1 :]:
+            if tops[small] > tops[big] + CONTAINED_TOP_TOLERANCE_M:
                 continue
+            # Mostly inside the hull means mostly inside its bounding rectangle.
+            bx0, by0, bx1, by1 = box[big]
+            overlap = max(0.0, min(sx1, bx1) - max(sx0, bx0)) * max(
+                0.0, min(sy1, by1) - max(sy0, by0)
+            )
+            if overlap < CONTAINED_FRACTION * (sx1 - sx0) * (sy1 - sy0):
+                continue
+            hull = hull_of(big)
+            if hull is None:
+                continue
+            inner = sample(small)
             edge = np.roll(hull, -1, axis=0) - hull
             rel = inner[:, None, :] - hull[None, :, :]
             cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
             inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
             if inside.mean() < CONTAINED_FRACTION:
                 continue
-            around = flat[members[big]] - inner.mean(axis=0)
+            around = sample(big) - inner.mean(axis=0)
             angles = np.sort(np.arctan2(around[:, 1], around[:, 0]))
             gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
             if math.degrees(float(gaps.max())) > CONTAINED_MAX_GAP_DEG:
                 continue
             out[out == small] = big
-            members[big] = np.concatenate([members[big], members[small]])
+            members[big] += members[small]
+            box[big] = (min(bx0, sx0), min(by0, sy0), max(bx1, sx1), max(by1, sy1))
+            tops[big] = max(tops[big], tops[small])
+            hulls.pop(big, None)
             break
     return out
 
