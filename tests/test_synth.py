@@ -565,6 +565,46 @@ def test_overwrite_replaces_every_scene_of_the_old_dataset(tmp_path: Path) -> No
     assert (out / "scene_0005" / "mine.txt").is_file()
 
 
+def test_an_overwrite_that_fails_keeps_the_old_dataset(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An --overwrite run that failed on its first scene (a mistyped --ycb-dir) had
+    already deleted every old scene; one that fails part way keeps every old scene
+    it has not replaced yet."""
+    out = tmp_path / "ds"
+    assert cli_main(_synth_argv(out, 3, 1)) == 0
+    before = {p.name: (p / "groundtruth.json").read_bytes() for p in out.glob("scene_*")}
+    index = (out / "dataset.json").read_bytes()
+    missing = str(tmp_path / "no_such_ycb")
+    argv = [*_synth_argv(out, 3, 2, "--overwrite"), "--objects", "ycb", "--ycb-dir", missing]
+    assert cli_main(argv) == 2
+    assert (out / "dataset.json").read_bytes() == index
+    assert {p.name: (p / "groundtruth.json").read_bytes() for p in out.glob("scene_*")} == before
+    # Stopped while rendering the second scene: the first is new, the others old.
+    real = writer.write_scene
+    calls = []
+
+    def stop_on_the_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(writer, "write_scene", stop_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        writer.generate_dataset(
+            out,
+            writer.DatasetSpec(
+                scenes=3, seed=2, objects="procedural", frames=1, resolution=(424, 240), noise=False
+            ),
+            overwrite=True,
+        )
+    assert sorted(p.name for p in out.glob("scene_*")) == ["scene_0000", "scene_0001", "scene_0002"]
+    assert (out / "scene_0000" / "groundtruth.json").read_bytes() != before["scene_0000"]
+    for name in ("scene_0001", "scene_0002"):
+        assert (out / name / "groundtruth.json").read_bytes() == before[name]
+
+
 def test_fewer_objects_than_asked_are_recorded_and_warned(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -333,6 +333,21 @@ def _old_scenes(root: Path) -> list[str]:
     return sorted(p.name for p in root.glob("scene_*") if _is_written_scene(p))
 
 
+def _swap_in(incoming: Path, final: Path) -> Path:
+    """Put the complete scene ``incoming`` at ``final``, replacing the old scene
+    there (checked by the caller to be one this writer made): the old one is
+    moved aside first, so at every moment one complete scene is on disk."""
+    aside = final.parent / f".{final.name}.replaced-{os.getpid()}"
+    try:
+        if final.exists():
+            os.replace(final, aside)
+        os.replace(incoming, final)
+    except OSError as e:
+        raise SynthError(f"replacing {final} failed: {e}") from e
+    shutil.rmtree(aside, ignore_errors=True)
+    return final
+
+
 def _sequence_for(
     kind: str, scene: Scene, rng: np.random.Generator, frames: int | None
 ) -> CameraSequence:
@@ -389,12 +404,11 @@ def generate_dataset(
             f"{root / foreign[0]} is not a scene written by pointgrasp synth; "
             "not replacing it (move it away or choose another folder)"
         )
-    # dataset.json first: from here on the folder no longer claims to hold
-    # a complete dataset, whatever happens.
-    if (root / "dataset.json").exists():
-        (root / "dataset.json").unlink()
-    for name in old_scenes:
-        shutil.rmtree(root / name)
+    # The old dataset stays whole until the first new scene is written (a run
+    # that fails or is stopped before then changes nothing); then dataset.json
+    # goes first, so the folder no longer claims to hold a complete dataset, and
+    # each old scene stays until its replacement is in place (those past the
+    # new count until the end).
     objects: str | Sequence[str] = (
         spec.objects if isinstance(spec.objects, str) else list(spec.objects)
     )
@@ -414,20 +428,25 @@ def generate_dataset(
             asked = len(scene.info.get("requested_objects", []))
             why = "; ".join(f"{s['name']}: {s['reason']}" for s in skipped)
             warn(f"{name}: placed {len(scene.objects)} of {asked} objects ({why})")
-        written.append(
-            write_scene(
-                root / name,
-                scene,
-                seq,
-                intrinsics=intr,
-                sensor=cfg,
-                noise=spec.noise,
-                seed=spec.seed,
-                scene_index=k,
-                generator={"spec": spec.to_json()},
-                progress=progress,
-            )
+        incoming = root / f".{name}.incoming-{os.getpid()}"
+        write_scene(
+            incoming,
+            scene,
+            seq,
+            intrinsics=intr,
+            sensor=cfg,
+            noise=spec.noise,
+            seed=spec.seed,
+            scene_index=k,
+            generator={"spec": spec.to_json()},
+            progress=progress,
         )
+        if (root / "dataset.json").exists():
+            (root / "dataset.json").unlink()
+        written.append(_swap_in(incoming, root / name))
+    for name in old_scenes:
+        if name not in names:
+            shutil.rmtree(root / name)
     index = {
         "format": "pointgrasp-synth-dataset",
         "version": GROUNDTRUTH_VERSION,
