@@ -388,10 +388,10 @@ def _ring(radius, z_lo, z_hi, n, rng, arc=(0.0, 2 * math.pi)):
     return np.stack([radius * np.cos(a), radius * np.sin(a), rng.uniform(z_lo, z_hi, n)], 1)
 
 
-def test_the_inside_of_a_cup_is_part_of_the_cup():
-    """Seen from above, a cup's inner wall and bottom are 13-14 mm from its outside (the
-    rim's top in the stereo shadow): DBSCAN made them two more objects, 8 and 2.6 cm
-    "wide", inside an 8 cm mug."""
+def test_the_inside_bottom_of_a_cup_is_part_of_the_cup():
+    """Seen from above, a cup's inside bottom lies apart from its outside (the rim's
+    top in the stereo shadow): DBSCAN made it an object of its own, 2.6 cm "wide"
+    inside an 8 cm mug. Its inside wall, as wide as the cup, stays a cluster."""
     from pointgrasp.pipeline import merge_contained
 
     rng = np.random.default_rng(0)
@@ -403,12 +403,56 @@ def test_the_inside_of_a_cup_is_part_of_the_cup():
         ]
     )
     inner_wall = _ring(0.036, 0.005, 0.07, 600, rng, (0.2, math.pi - 0.2))  # the far inside
-    r = 0.03 * np.sqrt(rng.uniform(0, 1, 300))
-    a = rng.uniform(0, 2 * math.pi, 300)
-    bottom = np.stack([r * np.cos(a), r * np.sin(a), np.full(300, 0.004)], 1)
+    # The part of the bottom seen past the near rim: a sliver of the cup's footprint.
+    x = rng.uniform(-0.025, 0.025, 300)
+    y = rng.uniform(0.005, 0.02, 300)
+    bottom = np.stack([x, y, rng.uniform(0.003, 0.004, 300)], 1)
     pts = np.vstack([outside, inner_wall, bottom]).astype(np.float32)
     labels = np.repeat(np.array([0, 1, 2], np.int32), [len(outside), len(inner_wall), 300])
-    assert (merge_contained(pts, labels, table) == 0).all()
+    merged = merge_contained(pts, labels, table)
+    np.testing.assert_array_equal(merged, np.where(labels == 2, 0, labels))
+    # From straight above the whole inside shows: ring and disk would fit a sphere
+    # wider than the cup, so they stay apart (two grasps as wide as the cup).
+    r = 0.036 * np.sqrt(rng.uniform(0, 1, 1000))
+    a = rng.uniform(0, 2 * math.pi, 1000)
+    disk = np.stack([r * np.cos(a), r * np.sin(a), rng.uniform(0.003, 0.004, 1000)], 1)
+    pts = np.vstack([outside, disk]).astype(np.float32)
+    labels = np.repeat(np.array([0, 1], np.int32), [len(outside), 1000])
+    np.testing.assert_array_equal(merge_contained(pts, labels, table), labels)
+
+
+def test_objects_in_a_tray_stay_objects():
+    """A box, a lying marker or a knife handle in a tray (or a ball in a pan) is
+    inside the container's footprint and lower than its walls, but it has a height
+    of its own: an object the user may reach for, not the tray's floor."""
+    from pointgrasp.pipeline import merge_contained
+
+    rng = np.random.default_rng(2)
+    table = np.array([0.0, 0.0, 1.0, 0.0])
+    xy = rng.uniform([-0.13, -0.1], [0.13, 0.1], (3000, 2))
+    floor = np.column_stack([xy, np.full(3000, 0.002)])
+    walls = np.vstack(
+        [
+            np.column_stack(
+                [np.full(300, x), rng.uniform(-0.1, 0.1, 300), rng.uniform(0, 0.035, 300)]
+            )
+            for x in (-0.13, 0.13)
+        ]
+        + [
+            np.column_stack(
+                [rng.uniform(-0.13, 0.13, 300), np.full(300, y), rng.uniform(0, 0.035, 300)]
+            )
+            for y in (-0.1, 0.1)
+        ]
+    )
+    tray = np.vstack([floor, walls])
+    for thickness in (0.03, 0.012, 0.008):  # a box, a knife's handle, a spoon's bowl
+        top = np.column_stack(
+            [rng.uniform(-0.03, 0.03, (400, 2)), 0.002 + thickness * rng.uniform(0.0, 1.0, 400)]
+        )
+        pts = np.vstack([tray, top]).astype(np.float32)
+        labels = np.repeat(np.array([0, 1], np.int32), [len(tray), 400])
+        np.testing.assert_array_equal(merge_contained(pts, labels, table), labels)
 
 
 def test_stacked_objects_and_an_object_by_a_concave_one_stay_apart():
@@ -438,8 +482,8 @@ def test_stacked_objects_and_an_object_by_a_concave_one_stay_apart():
     assert len(merge_contained(nothing, np.zeros(0, np.int32), table)) == 0
 
 
-def test_an_open_mug_seen_from_above_is_one_object(ycb_root):
-    """The YCB mug at 60 deg elevation: three objects (outside, inner wall, inner
+def test_an_open_mugs_inside_bottom_is_not_an_object(ycb_root):
+    """The YCB mug at 60 deg elevation: three objects (outside, inside wall, inside
     bottom) before the containment merge."""
     from pointgrasp.synth.geometry import look_at
     from pointgrasp.synth.scene import load_ycb, render_frame, scene_from_objects
@@ -459,5 +503,7 @@ def test_an_open_mug_seen_from_above_is_one_object(ycb_root):
     result = Pipeline().process(
         frame.depth_m, INTR, gravity=frame.gt["gravity_cam_mps2"], depth_scale=1.0
     )
-    assert len(result.objects) == 1, [(o.width, o.n_points) for o in result.objects]
-    assert 0.075 < result.objects[0].width < 0.095  # across the body (8 cm) and rim
+    # The outside and, apart, the inside wall: both as wide as the mug; not the
+    # inside bottom, 2.6 cm "wide", before the merge.
+    widths = sorted(o.width for o in result.objects)
+    assert len(widths) <= 2 and 0.07 < widths[0] and widths[-1] < 0.095, widths

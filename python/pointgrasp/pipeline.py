@@ -286,12 +286,22 @@ def handle_grasp(
     return points, centroid, float(np.linalg.norm(points[1] - points[0])), len(hp)
 
 
-#: A cluster is part of a bigger one around it (the inside of a cup) when this
-#: fraction of its points lies inside the bigger one's footprint hull, ...
+#: A cluster is the floor of a container around it (the inside bottom of a cup)
+#: when it is flat (at most this thick) ...
+CONTAINED_MAX_THICKNESS_M = 0.006
+#: ... and low (its top at most this high above the table), ...
+CONTAINED_MAX_TOP_M = 0.015
+#: ... the container's walls rise at least this far above it, ...
+CONTAINED_MIN_WALL_M = 0.02
+#: ... it covers at most this fraction of the container's footprint rectangle
+#: (a floor seen past the near rim is a sliver of it; a cup seen from straight
+#: above shows its whole inside, and the ring and disk together fit a sphere
+#: 11 cm across an 8 cm cup, so they are left apart: two grasps as wide as the
+#: cup's outside and inside) ...
+CONTAINED_MAX_AREA_FRACTION = 0.35
+#: ... this fraction of its points lies inside the container's footprint hull ...
 CONTAINED_FRACTION = 0.9
-#: ... it reaches no higher than the bigger one's top plus this ...
-CONTAINED_TOP_TOLERANCE_M = 0.005
-#: ... and the bigger one's points surround its centre on the table, with no
+#: ... and the container's points surround its centre on the table, with no
 #: angular gap wider than this (a banana's concave side or a hammer's head leaves
 #: a half-plane open around a small object lying next to it).
 CONTAINED_MAX_GAP_DEG = 120.0
@@ -303,20 +313,24 @@ CONTAINED_SAMPLE = 512
 def merge_contained(
     points: F32, labels: npt.NDArray[np.int32], plane: F64
 ) -> npt.NDArray[np.int32]:
-    """Clusters that are the inside of a container, relabelled as the container.
+    """Clusters that are the floor of a container, relabelled as the container.
 
-    An open cup or bowl seen from above shows its inner wall and bottom over the
-    near rim, 13-14 mm from its outside (the rim's top lies in the stereo shadow):
-    DBSCAN makes them separate objects, 8 cm and 2.6 cm "wide" inside an 8 cm
-    mug. Objects cannot interpenetrate, so a cluster whose footprint lies inside a
-    bigger cluster's footprint (:data:`CONTAINED_FRACTION`), that is no higher than
-    it (an object stacked on another rises above it) and that it surrounds on the
-    table (:data:`CONTAINED_MAX_GAP_DEG`) is part of it. Smallest first, so a cup's
-    bottom joins its inner wall and both join the cup.
+    An open cup seen from above shows its inside bottom over the near rim, apart
+    from its outside (the rim's top lies in the stereo shadow): DBSCAN made it an
+    object of its own, a 2.6 cm "box" inside an 8 cm mug, which a hand aimed at
+    the cup's middle would be closed on. Only a flat, low cluster (thinner than
+    :data:`CONTAINED_MAX_THICKNESS_M`, no higher than :data:`CONTAINED_MAX_TOP_M`)
+    inside a taller cluster's footprint (:data:`CONTAINED_FRACTION`) and
+    surrounded by it on the table (:data:`CONTAINED_MAX_GAP_DEG`) joins it:
+    anything with a height of its own — a box, a ball, a knife, a marker lying in a
+    tray, a bowl or a pan — is an object the user may reach for and stays one (a
+    test that joined every cluster inside a container and no higher than it took
+    them all into their trays). The cup's inside wall, as wide as the cup, stays
+    a cluster of its own.
 
     O(n log n) for the n points (a sort by cluster), then per pair of clusters
-    scalar tests first (their tops, their bounding rectangles' overlap); only a
-    pair that passes those runs the hull and angular tests, on at most
+    scalar tests first (thickness, heights, bounding rectangles); only a pair that
+    passes those runs the hull and angular tests, on at most
     :data:`CONTAINED_SAMPLE` points of each side.
     """
     if len(labels) < 2:
@@ -335,67 +349,63 @@ def merge_contained(
     # np.take: a third of the time of fancy indexing on (N, 3) rows.
     by_cluster = np.take(points, order, axis=0)
     n = _unit(np.asarray(plane[:3], dtype=np.float64))
-    # f32 heights: compared with a 5 mm tolerance.
+    # f32 heights: compared with millimetre tolerances.
     height = by_cluster @ n.astype(np.float32) + np.float32(plane[3] / np.linalg.norm(plane[:3]))
     flat = g.plane_coordinates(by_cluster, plane)
-    # Per cluster, in one pass each: its top and its bounding rectangle on the table.
+    # Per cluster, in one pass each: its top and bottom and its bounding rectangle.
     top = np.maximum.reduceat(height, starts)
+    bottom = np.minimum.reduceat(height, starts)
     lo = np.minimum.reduceat(flat, starts, axis=0)
     hi = np.maximum.reduceat(flat, starts, axis=0)
+    floors = np.flatnonzero(
+        (top - bottom <= CONTAINED_MAX_THICKNESS_M) & (top <= CONTAINED_MAX_TOP_M)
+    )
+    if len(floors) == 0:
+        return labels
     # Python floats from here on: the pair loop is scalar work, where numpy's
     # per-call overhead (micro-seconds) would be most of its time.
-    members = {int(k): [(int(a), int(b))] for k, a, b in zip(ids, starts, ends)}
-    tops = dict(zip(ids.tolist(), top.tolist()))
-    box = {k: (*a, *b) for k, a, b in zip(ids.tolist(), lo.tolist(), hi.tolist())}
-    hulls: dict[int, F64 | None] = {}
+    tops = top.tolist()
+    box = [(*a, *b) for a, b in zip(lo.tolist(), hi.tolist())]
+    area = [(b[2] - b[0]) * (b[3] - b[1]) for b in box]
+    containers = sorted(range(len(ids)), key=lambda j: -area[j])  # the largest first
 
-    def sample(k: int) -> F64:
-        pts = np.concatenate([flat[a:b] for a, b in members[k]])
+    def sample(j: int) -> F64:
+        pts = flat[starts[j] : ends[j]]
         return pts[:: max(1, len(pts) // CONTAINED_SAMPLE)]
 
-    def hull_of(k: int) -> F64 | None:
-        if k not in hulls:
-            pts = np.ascontiguousarray(sample(k))
-            try:
-                hulls[k] = pts[g.convex_hull_2d(pts)]
-            except DegenerateInputError:
-                hulls[k] = None  # collinear: no area to hold anything
-        return hulls[k]
-
     out = labels.copy()
-    by_size = ids[np.argsort(ends - starts, kind="stable")].tolist()
-    for i, small in enumerate(by_size):
-        sx0, sy0, sx1, sy1 = box[small]
-        for big in by_size[i + 1 :]:
-            if tops[small] > tops[big] + CONTAINED_TOP_TOLERANCE_M:
+    for f in floors.tolist():
+        fx0, fy0, fx1, fy1 = box[f]
+        for c in containers:
+            if c == f or tops[c] < tops[f] + CONTAINED_MIN_WALL_M:
+                continue
+            if area[f] > CONTAINED_MAX_AREA_FRACTION * area[c]:
                 continue
             # Mostly inside the hull means mostly inside its bounding rectangle.
-            bx0, by0, bx1, by1 = box[big]
-            overlap = max(0.0, min(sx1, bx1) - max(sx0, bx0)) * max(
-                0.0, min(sy1, by1) - max(sy0, by0)
+            cx0, cy0, cx1, cy1 = box[c]
+            overlap = max(0.0, min(fx1, cx1) - max(fx0, cx0)) * max(
+                0.0, min(fy1, cy1) - max(fy0, cy0)
             )
-            if overlap < CONTAINED_FRACTION * (sx1 - sx0) * (sy1 - sy0):
+            if overlap < CONTAINED_FRACTION * (fx1 - fx0) * (fy1 - fy0):
                 continue
-            hull = hull_of(big)
-            if hull is None:
-                continue
-            inner = sample(small)
+            rim = np.ascontiguousarray(sample(c))
+            try:
+                hull = rim[g.convex_hull_2d(rim)]
+            except DegenerateInputError:
+                continue  # collinear: no area to hold anything
+            inner = sample(f)
             edge = np.roll(hull, -1, axis=0) - hull
             rel = inner[:, None, :] - hull[None, :, :]
             cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
             inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
             if inside.mean() < CONTAINED_FRACTION:
                 continue
-            around = sample(big) - inner.mean(axis=0)
+            around = rim - inner.mean(axis=0)
             angles = np.sort(np.arctan2(around[:, 1], around[:, 0]))
             gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
             if math.degrees(float(gaps.max())) > CONTAINED_MAX_GAP_DEG:
                 continue
-            out[out == small] = big
-            members[big] += members[small]
-            box[big] = (min(bx0, sx0), min(by0, sy0), max(bx1, sx1), max(by1, sy1))
-            tops[big] = max(tops[big], tops[small])
-            hulls.pop(big, None)
+            out[labels == ids[f]] = ids[c]
             break
     return out
 
