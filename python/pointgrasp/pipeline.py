@@ -373,6 +373,7 @@ def merge_contained(
         pts = flat[starts[j] : ends[j]]
         return pts[:: max(1, len(pts) // CONTAINED_SAMPLE)]
 
+    hulls: dict[int, tuple[F64, F64] | None] = {}
     out = labels.copy()
     for f in floors.tolist():
         fx0, fy0, fx1, fy1 = box[f]
@@ -388,11 +389,15 @@ def merge_contained(
             )
             if overlap < CONTAINED_FRACTION * (fx1 - fx0) * (fy1 - fy0):
                 continue
-            rim = np.ascontiguousarray(sample(c))
-            try:
-                hull = rim[g.convex_hull_2d(rim)]
-            except DegenerateInputError:
-                continue  # collinear: no area to hold anything
+            if c not in hulls:
+                rim = np.ascontiguousarray(sample(c))
+                try:
+                    hulls[c] = (rim, rim[g.convex_hull_2d(rim)])
+                except DegenerateInputError:
+                    hulls[c] = None  # collinear: no area to hold anything
+            if hulls[c] is None:
+                continue
+            rim, hull = hulls[c]
             inner = sample(f)
             edge = np.roll(hull, -1, axis=0) - hull
             rel = inner[:, None, :] - hull[None, :, :]
