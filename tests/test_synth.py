@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import shutil
 import struct
 from pathlib import Path
@@ -603,6 +604,48 @@ def test_an_overwrite_that_fails_keeps_the_old_dataset(
     assert (out / "scene_0000" / "groundtruth.json").read_bytes() != before["scene_0000"]
     for name in ("scene_0001", "scene_0002"):
         assert (out / name / "groundtruth.json").read_bytes() == before[name]
+
+
+def test_a_failed_swap_puts_the_old_scene_back_and_a_rerun_clears_leftovers(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A move that failed while swapping a scene in left the new scene hidden (and
+    scored by eval, which read hidden folders too), the old one moved aside and
+    missing, and the index deleted; a rerun never removed the leftovers."""
+    from pointgrasp.evaluate import _datasets
+
+    out = tmp_path / "ds"
+    assert cli_main(_synth_argv(out, 2, 1)) == 0
+    before = {p.name: (p / "groundtruth.json").read_bytes() for p in out.glob("scene_*")}
+    real_replace = writer.os.replace
+
+    def fail_into_scene_0000(src, dst):
+        if Path(dst).name == "scene_0000" and ".incoming-" in Path(src).name:
+            raise OSError(5, "I/O error")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(writer.os, "replace", fail_into_scene_0000)
+    with pytest.raises(synth.SynthError, match=r"replacing .*scene_0000 failed"):
+        writer.generate_dataset(
+            out,
+            writer.DatasetSpec(
+                scenes=2, seed=2, objects="procedural", frames=1, resolution=(424, 240), noise=False
+            ),
+            overwrite=True,
+        )
+    monkeypatch.setattr(writer.os, "replace", real_replace)
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.json", "scene_0000", "scene_0001"]
+    assert {p.name: (p / "groundtruth.json").read_bytes() for p in out.glob("scene_*")} == before
+    # A killed run's hidden work (this process's pid: not a live writer) is cleared,
+    # and never scored.
+    (out / f".scene_0001.replaced-{os.getpid()}").mkdir()
+    shutil.copy(
+        out / "scene_0000" / "groundtruth.json", out / f".scene_0001.replaced-{os.getpid()}"
+    )
+    (out / "dataset.json").unlink()
+    assert [p.name for p in _datasets(out)] == ["scene_0000", "scene_0001"]
+    assert cli_main(_synth_argv(out, 2, 3, "--overwrite")) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.json", "scene_0000", "scene_0001"]
 
 
 def test_fewer_objects_than_asked_are_recorded_and_warned(

@@ -568,7 +568,8 @@ def _datasets(root: Path) -> list[Path]:
     """The scene folders to score: ``root`` itself if it is a scene, else
     the scenes its ``dataset.json`` lists (``pointgrasp synth``'s index, so
     a stray folder left beside the dataset is not scored as part of it),
-    else every sub-folder with a ``groundtruth.json``. Raises
+    else every sub-folder with a ``groundtruth.json`` (hidden ones, a writer's
+    work in progress, excepted). Raises
     :class:`DatasetError` for an unreadable index or a listed scene that is
     missing."""
     if (root / "groundtruth.json").is_file():
@@ -577,7 +578,12 @@ def _datasets(root: Path) -> list[Path]:
         return []
     index_path = root / "dataset.json"
     if not index_path.is_file():
-        return sorted(p for p in root.iterdir() if (p / "groundtruth.json").is_file())
+        # Hidden folders are a writer's work in progress or leftovers, not scenes.
+        return sorted(
+            p
+            for p in root.iterdir()
+            if not p.name.startswith(".") and (p / "groundtruth.json").is_file()
+        )
     try:
         index = json.loads(index_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:

@@ -25,8 +25,10 @@ how many scenes are generated.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -336,16 +338,53 @@ def _old_scenes(root: Path) -> list[str]:
 def _swap_in(incoming: Path, final: Path) -> Path:
     """Put the complete scene ``incoming`` at ``final``, replacing the old scene
     there (checked by the caller to be one this writer made): the old one is
-    moved aside first, so at every moment one complete scene is on disk."""
+    moved aside first, so at every moment one complete scene is at ``final`` or
+    beside it; if a move fails, the old scene is put back and ``incoming``
+    removed."""
     aside = final.parent / f".{final.name}.replaced-{os.getpid()}"
+    moved = False
     try:
         if final.exists():
             os.replace(final, aside)
+            moved = True
         os.replace(incoming, final)
     except OSError as e:
+        if moved and not final.exists():
+            with contextlib.suppress(OSError):
+                os.replace(aside, final)
+        shutil.rmtree(incoming, ignore_errors=True)
         raise SynthError(f"replacing {final} failed: {e}") from e
     shutil.rmtree(aside, ignore_errors=True)
     return final
+
+
+def _remove_stale_work(root: Path) -> None:
+    """Remove what a crashed or killed run left: its hidden ``.scene_NNNN.*-PID``
+    folders and ``.dataset.json.*-PID`` files, when process PID is gone (or is
+    this one, which has not started writing). Another live process's are left."""
+    pattern = re.compile(r"\.(scene_\d{4}|dataset\.json)\.(partial|incoming|replaced)-(\d+)")
+    for p in root.iterdir():
+        m = pattern.fullmatch(p.name)
+        if m is None:
+            continue
+        pid = int(m.group(3))
+        if pid != os.getpid() and _process_alive(pid):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                p.unlink()
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # someone's, or unknowable: leave it
+    return True
 
 
 def _sequence_for(
@@ -388,6 +427,7 @@ def generate_dataset(
         probe.unlink()
     except OSError as e:
         raise SynthError(f"output folder {root} is not writable: {e}") from e
+    _remove_stale_work(root)
     names = [_scene_name(k) for k in range(spec.scenes)]
     old_scenes = _old_scenes(root)
     existing = sorted({n for n in names if (root / n).exists()} | set(old_scenes)) + (
@@ -441,9 +481,17 @@ def generate_dataset(
             generator={"spec": spec.to_json()},
             progress=progress,
         )
+        old_index = root / f".dataset.json.replaced-{os.getpid()}"
         if (root / "dataset.json").exists():
-            (root / "dataset.json").unlink()
-        written.append(_swap_in(incoming, root / name))
+            os.replace(root / "dataset.json", old_index)
+        try:
+            written.append(_swap_in(incoming, root / name))
+        except SynthError:
+            if old_index.exists() and not written:
+                os.replace(old_index, root / "dataset.json")  # nothing replaced yet
+            raise
+        with contextlib.suppress(OSError):
+            old_index.unlink()
     for name in old_scenes:
         if name not in names:
             shutil.rmtree(root / name)
