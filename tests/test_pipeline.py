@@ -446,7 +446,9 @@ def test_objects_in_a_tray_stay_objects():
         ]
     )
     tray = np.vstack([floor, walls])
-    for thickness in (0.03, 0.012, 0.008):  # a box, a knife's handle, a spoon's bowl
+    # A box, a knife's handle, a spoon's bowl; and a key, flat like a cup's floor,
+    # but in a container wider than a cup.
+    for thickness in (0.03, 0.012, 0.008, 0.004):
         top = np.column_stack(
             [rng.uniform(-0.03, 0.03, (400, 2)), 0.002 + thickness * rng.uniform(0.0, 1.0, 400)]
         )

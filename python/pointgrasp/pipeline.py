@@ -299,6 +299,10 @@ CONTAINED_MIN_WALL_M = 0.02
 #: 11 cm across an 8 cm cup, so they are left apart: two grasps as wide as the
 #: cup's outside and inside) ...
 CONTAINED_MAX_AREA_FRACTION = 0.35
+#: ... and the container is cup-sized: its footprint rectangle's shorter side at
+#: most this (a pitcher is 15 cm across; a tray, a pan or a plate is wider, and
+#: a key, a card or a coin lying in one is an object, not its floor).
+CONTAINED_MAX_CONTAINER_M = 0.17
 #: ... this fraction of its points lies inside the container's footprint hull ...
 CONTAINED_FRACTION = 0.9
 #: ... and the container's points surround its centre on the table, with no
@@ -320,8 +324,9 @@ def merge_contained(
     object of its own, a 2.6 cm "box" inside an 8 cm mug, which a hand aimed at
     the cup's middle would be closed on. Only a flat, low cluster (thinner than
     :data:`CONTAINED_MAX_THICKNESS_M`, no higher than :data:`CONTAINED_MAX_TOP_M`)
-    inside a taller cluster's footprint (:data:`CONTAINED_FRACTION`) and
-    surrounded by it on the table (:data:`CONTAINED_MAX_GAP_DEG`) joins it:
+    inside a taller, cup-sized cluster's footprint (:data:`CONTAINED_FRACTION`,
+    :data:`CONTAINED_MAX_CONTAINER_M`) and surrounded by it on the table
+    (:data:`CONTAINED_MAX_GAP_DEG`) joins it:
     anything with a height of its own — a box, a ball, a knife, a marker lying in a
     tray, a bowl or a pan — is an object the user may reach for and stays one (a
     test that joined every cluster inside a container and no higher than it took
@@ -381,6 +386,8 @@ def merge_contained(
             if c == f or tops[c] < tops[f] + CONTAINED_MIN_WALL_M:
                 continue
             if area[f] > CONTAINED_MAX_AREA_FRACTION * area[c]:
+                continue
+            if min(box[c][2] - box[c][0], box[c][3] - box[c][1]) > CONTAINED_MAX_CONTAINER_M:
                 continue
             # Mostly inside the hull means mostly inside its bounding rectangle.
             cx0, cy0, cx1, cy1 = box[c]
