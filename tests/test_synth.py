@@ -832,3 +832,11 @@ def test_a_failed_run_leaves_nothing_that_looks_complete(
     # left no folder; no dataset.json marks the dataset complete.
     assert left == ["scene_0000"]
     shutil.rmtree(out / "scene_0000")
+
+
+def test_a_passby_over_an_empty_table_has_finite_poses() -> None:
+    """The sweep followed the mean of the objects' positions: NaN poses for a table
+    without objects, which failed later, in the renderer."""
+    scene = sc.scene_from_objects([])
+    seq = sc.passby_sequence(scene, np.random.default_rng(0), frames=4)
+    assert np.isfinite(seq.world_from_camera).all()

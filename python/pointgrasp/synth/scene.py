@@ -750,12 +750,17 @@ def passby_sequence(
 ) -> CameraSequence:
     """A sweep across the table that never stops: the camera travels along
     world x at 0.25-0.4 m/s, 0.3-0.45 m from the objects' row, 30-55 deg
-    above the table, panning slightly with the motion; no target."""
+    above the table, panning slightly with the motion; no target. An empty
+    table is swept along its middle."""
     speed = float(rng.uniform(0.25, 0.4))
     span = 0.8
     duration = span / speed
     direction = 1.0 if rng.random() < 0.5 else -1.0
-    y_row = float(np.mean([o.footprint.centre_m[1] for o in scene.objects]))
+    # An empty table (a scene of no objects: a negative example) is swept
+    # along its middle.
+    y_row = (
+        float(np.mean([o.footprint.centre_m[1] for o in scene.objects])) if scene.objects else 0.0
+    )
     dist = float(rng.uniform(0.3, 0.45))
     el = float(rng.uniform(math.radians(30), math.radians(55)))
     roll = float(rng.uniform(-math.radians(6), math.radians(6)))
