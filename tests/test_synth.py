@@ -840,3 +840,15 @@ def test_a_passby_over_an_empty_table_has_finite_poses() -> None:
     scene = sc.scene_from_objects([])
     seq = sc.passby_sequence(scene, np.random.default_rng(0), frames=4)
     assert np.isfinite(seq.world_from_camera).all()
+
+
+def test_a_run_that_fails_before_writing_leaves_no_folder_it_made(tmp_path: Path) -> None:
+    out = tmp_path / "new"
+    argv = [*_synth_argv(out, 1, 1), "--objects", "ycb", "--ycb-dir", str(tmp_path / "none")]
+    assert cli_main(argv) == 2
+    assert not out.exists()
+    # A folder that was there stays, and so does what is in it.
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert cli_main(argv) == 2
+    assert (out / "keep.txt").read_text() == "mine"

@@ -420,6 +420,7 @@ def generate_dataset(
     intr = Intrinsics.d435(width, height)
     cfg = sensor if sensor is not None else D435Config()
     root = Path(out)
+    created = not root.exists()
     try:
         root.mkdir(parents=True, exist_ok=True)
         probe = root / f".write-test-{os.getpid()}"
@@ -427,6 +428,28 @@ def generate_dataset(
         probe.unlink()
     except OSError as e:
         raise SynthError(f"output folder {root} is not writable: {e}") from e
+    try:
+        return _generate_into(root, spec, intr, cfg, ycb_folder, overwrite, progress, warn)
+    except BaseException:
+        # A run that failed before writing anything (a mistyped --ycb-dir) leaves
+        # no empty folder it made behind.
+        if created:
+            with contextlib.suppress(OSError):
+                root.rmdir()  # only when empty
+        raise
+
+
+def _generate_into(
+    root: Path,
+    spec: DatasetSpec,
+    intr: Intrinsics,
+    cfg: D435Config,
+    ycb_folder: str | os.PathLike[str] | None,
+    overwrite: bool,
+    progress: ProgressFn | None,
+    warn: Callable[[str], None] | None,
+) -> list[Path]:
+    """:func:`generate_dataset` into the writable folder ``root``."""
     _remove_stale_work(root)
     names = [_scene_name(k) for k in range(spec.scenes)]
     old_scenes = _old_scenes(root)
