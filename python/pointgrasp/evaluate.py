@@ -314,12 +314,9 @@ def _object_mesh(static: dict[str, Any]) -> Any:
             else:
                 from pointgrasp.synth import meshes
 
-                build = getattr(meshes, name, None)
-                names = (*meshes.PROCEDURAL_SIMPLE, *meshes.PROCEDURAL_HANDLE)
+                known = name in (*meshes.PROCEDURAL_SIMPLE, *meshes.PROCEDURAL_HANDLE)
                 _MESHES[key] = (
-                    build(**static.get("params", {})).mesh
-                    if callable(build) and name in names
-                    else None
+                    getattr(meshes, name)(**static.get("params", {})).mesh if known else None
                 )
         except (ValueError, OSError, TypeError):
             _MESHES[key] = None

@@ -246,9 +246,10 @@ def handle_grasp(
     if len(hp) < max(min_points, 4):
         return None
     labels = g.dbscan(hp, eps_m, min_points)
-    if (labels >= 0).sum() < 4:
+    clustered = labels[labels >= 0]
+    if len(clustered) == 0:
         return None
-    sizes = np.bincount(labels[labels >= 0])
+    sizes = np.bincount(clustered)
     largest = sizes.argmax()
     if sizes[largest] < max(min_cluster_points, 4):
         return None
@@ -372,11 +373,19 @@ def merge_contained(
     tops = top.tolist()
     box = [(*a, *b) for a, b in zip(lo.tolist(), hi.tolist())]
     area = [(b[2] - b[0]) * (b[3] - b[1]) for b in box]
-    containers = sorted(range(len(ids)), key=lambda j: -area[j])  # the largest first
+    # Cup-sized clusters only, the largest first.
+    containers = sorted(
+        (
+            j
+            for j, b in enumerate(box)
+            if min(b[2] - b[0], b[3] - b[1]) <= CONTAINED_MAX_CONTAINER_M
+        ),
+        key=lambda j: -area[j],
+    )
 
-    def sample(j: int) -> F64:
-        pts = flat[starts[j] : ends[j]]
-        return pts[:: max(1, len(pts) // CONTAINED_SAMPLE)]
+    def sample(j: int) -> slice:
+        """At most about CONTAINED_SAMPLE of cluster j's rows, evenly spaced."""
+        return slice(starts[j], ends[j], max(1, (ends[j] - starts[j]) // CONTAINED_SAMPLE))
 
     hulls: dict[int, tuple[F64, F64] | None] = {}
     out = labels.copy()
@@ -387,8 +396,6 @@ def merge_contained(
                 continue
             if area[f] > CONTAINED_MAX_AREA_FRACTION * area[c]:
                 continue
-            if min(box[c][2] - box[c][0], box[c][3] - box[c][1]) > CONTAINED_MAX_CONTAINER_M:
-                continue
             # Mostly inside the hull means mostly inside its bounding rectangle.
             cx0, cy0, cx1, cy1 = box[c]
             overlap = max(0.0, min(fx1, cx1) - max(fx0, cx0)) * max(
@@ -397,7 +404,7 @@ def merge_contained(
             if overlap < CONTAINED_FRACTION * (fx1 - fx0) * (fy1 - fy0):
                 continue
             if c not in hulls:
-                rim = np.ascontiguousarray(sample(c))
+                rim = np.ascontiguousarray(flat[sample(c)])
                 try:
                     hulls[c] = (rim, rim[g.convex_hull_2d(rim)])
                 except DegenerateInputError:
@@ -405,14 +412,12 @@ def merge_contained(
             if hulls[c] is None:
                 continue
             rim, hull = hulls[c]
-            inner = sample(f)
-            edge = np.roll(hull, -1, axis=0) - hull
-            rel = inner[:, None, :] - hull[None, :, :]
-            cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
-            inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
-            if inside.mean() < CONTAINED_FRACTION:
+            # The core's prism test, on any height: the hull is in the plane's basis.
+            floor_pts = np.ascontiguousarray(by_cluster[sample(f)])
+            inside = g.prism_crop(floor_pts, plane, hull, min_height=-1.0, max_height=1.0)
+            if len(inside) < CONTAINED_FRACTION * len(floor_pts):
                 continue
-            around = rim - inner.mean(axis=0)
+            around = rim - flat[sample(f)].mean(axis=0)
             angles = np.sort(np.arctan2(around[:, 1], around[:, 0]))
             gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
             if math.degrees(float(gaps.max())) > CONTAINED_MAX_GAP_DEG:
