@@ -14,8 +14,10 @@
 //! points) -> PCA box and plane-aligned box per cluster.
 //!
 //! Everything runs inside a 1-thread rayon pool, so the numbers are
-//! single-core. The allocator is mimalloc with the purge delay of the
-//! `pointgrasp` wheel. `cargo bench -p pg-core` takes about a minute.
+//! single-core; then the voxel pass and the whole chain again in a 2-thread
+//! pool (the voxel pass of a depth image is the stage that splits). The
+//! allocator is mimalloc with the purge delay of the `pointgrasp` wheel.
+//! `cargo bench -p pg-core` takes about a minute.
 
 use criterion::{black_box, Criterion};
 use pg_core::cluster::dbscan;
@@ -339,6 +341,28 @@ fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
     Ok(())
 }
 
+/// The stages that use a second thread, and the whole chain, in a 2-thread
+/// pool: the voxel pass of the depth image runs as two bands of rows
+/// (`pg_core::voxel`), bit-identical to one pass.
+fn bench_two_threads(c: &mut Criterion, frame: &Frame) {
+    let mut g = c.benchmark_group("848x480, 2 threads");
+    g.bench_function("depth_to_voxels", |b| {
+        b.iter(|| {
+            depth_to_voxels(
+                DepthImage::U16(black_box(&frame.depth_mm)),
+                &frame.intr,
+                &depth_opts(),
+                VOXEL_M,
+                false,
+            )
+        })
+    });
+    g.bench_function("whole chain", |b| {
+        b.iter(|| chain(black_box(frame)).map(|s| s.clusters.len()))
+    });
+    g.finish();
+}
+
 fn main() -> Result<(), BoxError> {
     // The wheel's purge delay (see pg-py): freed pages stay for a second.
     // SAFETY: sets a plain integer option (15: `mi_option_purge_delay`).
@@ -353,6 +377,17 @@ fn main() -> Result<(), BoxError> {
             .configure_from_args();
         bench_all(&mut c, &frame)?;
         c.final_summary();
-        Ok(())
-    })
+        Ok::<(), BoxError>(())
+    })?;
+    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
+    two.install(|| {
+        let mut c = Criterion::default()
+            .sample_size(20)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2))
+            .configure_from_args();
+        bench_two_threads(&mut c, &frame);
+        c.final_summary();
+    });
+    Ok(())
 }

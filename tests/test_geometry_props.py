@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 import pointgrasp
 import pointgrasp.geometry as g
+import synthetic_frame  # benches/, on sys.path from conftest.py
 
 PROPS = settings(
     max_examples=12,
@@ -306,6 +307,43 @@ def test_same_seed_same_result_on_one_and_two_threads(seed):
         two = run_stages(points, seed)
     for a, b in zip(one, two):
         assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+@PROPS
+@given(
+    seed=seeds,
+    voxel=st.floats(0.002, 0.3),
+    metres=st.booleans(),
+    pixel_map=st.booleans(),
+)
+def test_depth_to_voxels_is_the_same_on_one_two_and_three_threads(seed, voxel, metres, pixel_map):
+    # The same voxels, order, sums and pixel map bit for bit, whatever the
+    # pool size (the core's banded pass, used inside a pool of more than one
+    # thread, has its own test beside the code: pg-core's voxel tests).
+    frame = synthetic_frame.render(
+        424,
+        240,
+        seed=seed % 2**31,
+        objects=synthetic_frame.random_objects(seed % 2**31),
+        dtype=np.float32 if metres else np.uint16,
+    )
+    cam = frame.camera
+    results = []
+    for n in (1, 2, 3):
+        with threads(n):
+            results.append(
+                g.depth_to_voxels(
+                    frame.depth, cam.fx, cam.fy, cam.cx, cam.cy, voxel, pixel_map=pixel_map
+                )
+            )
+    (one_points, one_map), *others = results
+    assert len(one_points) > 0
+    for points, voxel_map in others:
+        assert points.tobytes() == one_points.tobytes()
+        if pixel_map:
+            assert np.array_equal(voxel_map, one_map)
+        else:
+            assert voxel_map is None and one_map is None
 
 
 def test_thread_count_round_trips():

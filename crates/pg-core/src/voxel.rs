@@ -120,6 +120,7 @@ fn line_local_of(cell: u32, axis: usize) -> u32 {
 }
 
 /// Voxel coordinates and keys of points, as Open3D computes them.
+#[derive(Debug, Clone, Copy)]
 struct Grid {
     origin: [f64; 3],
     voxel: f64,
@@ -344,6 +345,23 @@ impl<K: Key> BlockTable<K> {
         (group << 2 | x_low) as usize & self.mask
     }
 
+    /// The block of `key`, if it has one.
+    fn get(&self, key: u64) -> Option<u32> {
+        let tagged = K::tag(key);
+        let mut i = self.home(key);
+        // Terminates: the table is never full (it grows past 70 %).
+        loop {
+            let (k, block) = self.entries[i];
+            if k == tagged {
+                return Some(block);
+            }
+            if k == K::ZERO {
+                return None;
+            }
+            i = (i + 1) & self.mask;
+        }
+    }
+
     /// The block of `key`, inserting `next` (and returning it) if absent.
     fn get_or_insert(&mut self, key: u64, next: u32) -> u32 {
         let tagged = K::tag(key);
@@ -442,7 +460,7 @@ struct Voxels<K> {
 /// fields fit in 31 bits (most frames), so that the loops over keys run
 /// eight lanes to an AVX2 register, else `u64` (fields of up to 20 bits,
 /// [`MAX_CELL`]).
-trait Key: Copy + Eq + std::fmt::Debug {
+trait Key: Copy + Eq + std::fmt::Debug + Send + Sync {
     /// No voxel's key: all ones (keys are below 2^31, or 2^60).
     const NONE: Self;
     const ZERO: Self;
@@ -755,13 +773,74 @@ impl<K: Key> Voxels<K> {
         self.next_slot = next;
     }
 
-    /// The centroids, in slot order. Inlined into the caller's SIMD build,
-    /// where each voxel's three divisions are one 4-lane division (the same
-    /// quotients as three scalar ones: Open3D's `sum / count`).
-    #[inline(always)]
+    /// Merge in `band`, the pass over the rows below this one's (with the
+    /// same grid), as if one pass had gone on over its rows: its voxels
+    /// this pass has too get their sums added (exact, module doc), the
+    /// others new slots, in `band`'s order. With `index_new`, the new ones
+    /// are entered in this pass's tables too, for a band still to come.
+    /// Returns, per voxel of `band` (its numbering), the merged voxel.
+    ///
+    /// O(voxels of `band`): one table lookup per super-cell, a scan of its
+    /// block, and an add or a push per voxel.
+    fn absorb(&mut self, band: &Self, index_new: bool) -> Vec<u32> {
+        let band_slots = band.next_slot as usize;
+        // Per slot of `band`: its slot here (0: none yet).
+        let mut slot_here = vec![0u32; band_slots];
+        let band_cells = || (band.supers.entries.iter()).filter(|&&(tag, _)| tag != K::ZERO);
+        for &(tag, block) in band_cells() {
+            let Some(own) = self.supers.get(tag.widen() - 1) else {
+                continue;
+            };
+            let own = &self.blocks[own as usize];
+            for (&theirs, &mine) in band.blocks[block as usize].iter().zip(own) {
+                if theirs != 0 && mine != 0 {
+                    slot_here[theirs as usize] = mine;
+                }
+            }
+        }
+        let first_new = self.next_slot;
+        self.sums.truncate(self.next_slot as usize);
+        for (here, sum) in slot_here.iter_mut().zip(&band.sums[..band_slots]).skip(1) {
+            if *here == 0 {
+                *here = self.next_slot;
+                self.next_slot += 1;
+                self.sums.push(*sum);
+            } else {
+                let own = &mut self.sums[*here as usize];
+                *own = std::array::from_fn(|k| own[k] + sum[k]);
+            }
+        }
+        if index_new {
+            for &(tag, block) in band_cells() {
+                let super_key = tag.widen() - 1;
+                let fresh = self.blocks.len() as u32;
+                let own = self.supers.get_or_insert(super_key, fresh);
+                if own == fresh {
+                    self.blocks.push([0; 64]);
+                }
+                let (theirs, mine) = (&band.blocks[block as usize], &mut self.blocks[own as usize]);
+                for (&theirs, mine) in theirs.iter().zip(mine.iter_mut()) {
+                    if theirs != 0 && slot_here[theirs as usize] >= first_new {
+                        *mine = slot_here[theirs as usize];
+                    }
+                }
+            }
+        }
+        slot_here.iter().skip(1).map(|&s| s - 1).collect()
+    }
+
+    /// The centroids, in slot order.
     fn finish(self) -> Vec<Point3> {
-        self.sums[1..self.next_slot as usize]
-            .iter()
+        centroids(&self.sums[1..self.next_slot as usize])
+    }
+}
+
+simd_dispatch! {
+    /// Each voxel's centroid, `sum / count`: in a SIMD build the three
+    /// divisions are one 4-lane division (the same quotients as three scalar
+    /// ones, Open3D's).
+    fn centroids(sums: &[[f64; 4]]) -> Vec<Point3> {
+        sums.iter()
             .map(|s| {
                 let q: [f64; 4] = std::array::from_fn(|k| s[k] / s[3]);
                 [q[0] as f32, q[1] as f32, q[2] as f32]
@@ -870,19 +949,11 @@ pub fn depth_to_voxels(
     depth_voxels(&scan, intr.pixel_count(), voxel, pixel_map)
 }
 
-simd_dispatch! {
-fn depth_voxels(
-    scan: &RowScan<'_>,
-    pixel_count: usize,
-    voxel: f64,
-    pixel_map: bool,
-) -> Result<DepthVoxels> {
-    let bounds = scan.point_bounds();
-    let Some(ScanBounds { lo, hi, kept: seen }) = bounds else {
-        return Ok(DepthVoxels {
-            points: Vec::new(),
-            voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
-        });
+/// The grid of a depth image's points and how many pixels have one, or
+/// `None` for an image without a point.
+fn depth_grid(scan: &RowScan<'_>, voxel: f64) -> Result<Option<(Grid, usize)>> {
+    let Some(ScanBounds { lo, hi, kept }) = scan.point_bounds() else {
+        return Ok(None);
     };
     if lo.iter().chain(&hi).any(|b| !b.is_finite()) {
         // As `voxel_down_sample` rejects the non-finite points
@@ -892,32 +963,183 @@ fn depth_voxels(
             "back-projects to non-finite points (depth too large for the ray slopes)",
         ));
     }
-    let grid = grid_for(lo, hi, voxel)?;
-    Ok(if grid.fits_u32() {
-        depth_pass::<u32>(scan, grid, seen, pixel_count, pixel_map)
-    } else {
-        depth_pass::<u64>(scan, grid, seen, pixel_count, pixel_map)
-    })
-}
+    Ok(Some((grid_for(lo, hi, voxel)?, kept)))
 }
 
-/// The voxel pass of [`depth_voxels`] over the rows, with `K` keys.
-#[inline(always)]
+fn depth_voxels(
+    scan: &RowScan<'_>,
+    pixel_count: usize,
+    voxel: f64,
+    pixel_map: bool,
+) -> Result<DepthVoxels> {
+    let Some((grid, seen)) = depth_grid(scan, voxel)? else {
+        return Ok(DepthVoxels {
+            points: Vec::new(),
+            voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
+        });
+    };
+    Ok(if grid.fits_u32() {
+        depth_pass::<u32>(scan, grid, seen, pixel_count, pixel_map, band_pass_u32)
+    } else {
+        depth_pass::<u64>(scan, grid, seen, pixel_count, pixel_map, band_pass_u64)
+    })
+}
+
+/// Kept pixels below which the voxel pass of a depth image stays on one
+/// thread: splitting it costs a hand-off and a merge (tens of
+/// microseconds), which a small image does not earn back.
+pub const PARALLEL_MIN_PIXELS: usize = 1 << 16;
+/// Rows per band at least, so that the voxels two bands share (near their
+/// seam only) stay a small part of each.
+const MIN_BAND_ROWS: usize = 32;
+
+/// How many bands of rows the voxel pass of a `rows x cols` scan runs in:
+/// one per thread of the rayon pool it runs in (outside one, or for a small
+/// image, a single band on the calling thread: the crate doc).
+fn band_count(rows: usize, cols: usize) -> usize {
+    if rayon::current_thread_index().is_none() || rows.saturating_mul(cols) < PARALLEL_MIN_PIXELS {
+        return 1;
+    }
+    rayon::current_num_threads()
+        .min(rows / MIN_BAND_ROWS)
+        .max(1)
+}
+
+/// A band's share of the per-pixel voxel map: the slice of the pixels from
+/// its first row to the next band's, and the pixel index where it starts.
+type MapPart<'m> = Option<(&'m mut [i32], usize)>;
+
+/// The voxel pass over one band of rows (`rows`, with their `y_of_v`), as
+/// compiled by [`simd_dispatch!`] for `u32` or `u64` keys.
+type BandPass<K> = fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Voxels<K>;
+
+simd_dispatch! {
+    fn band_pass_u32(
+        scan: &RowScan<'_>,
+        grid: Grid,
+        max_points: usize,
+        rows: &[usize],
+        y_of_v: &[f32],
+        map: MapPart<'_>,
+    ) -> Voxels<u32> {
+        band_pass::<u32>(scan, grid, max_points, rows, y_of_v, map)
+    }
+}
+
+simd_dispatch! {
+    fn band_pass_u64(
+        scan: &RowScan<'_>,
+        grid: Grid,
+        max_points: usize,
+        rows: &[usize],
+        y_of_v: &[f32],
+        map: MapPart<'_>,
+    ) -> Voxels<u64> {
+        band_pass::<u64>(scan, grid, max_points, rows, y_of_v, map)
+    }
+}
+
+/// The voxel pass of [`depth_voxels`] with `K` keys: over all rows at once,
+/// or (in a rayon pool, [`band_count`]) over bands of rows on the pool's
+/// threads, merged in row order ([`Voxels::absorb`]). Either way the same
+/// voxels in the same order with the same bits: the sums are exact (module
+/// doc), so a voxel's sum does not depend on which band added which of its
+/// points, and the voxels first touched in band `b` come after all those of
+/// the bands above it, as in one pass over the rows.
 fn depth_pass<K: Key>(
     scan: &RowScan<'_>,
     grid: Grid,
     seen: usize,
     pixel_count: usize,
     pixel_map: bool,
+    pass: BandPass<K>,
 ) -> DepthVoxels {
+    use rayon::prelude::*;
+    let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
+    let (rows, y_of_v) = (&scan.rows[..], &scan.y_of_v[..]);
+    let bands = band_count(rows.len(), scan.cols.len());
+    if bands <= 1 {
+        let voxels = pass(
+            scan,
+            grid,
+            seen,
+            rows,
+            y_of_v,
+            map.as_deref_mut().map(|m| (m, 0)),
+        );
+        return DepthVoxels {
+            points: voxels.finish(),
+            voxel_of_pixel: map,
+        };
+    }
+    let per_band = rows.len().div_ceil(bands);
+    let row_bands: Vec<(&[usize], &[f32])> =
+        rows.chunks(per_band).zip(y_of_v.chunks(per_band)).collect();
+    // The map split where each band's first row starts (band 0 from pixel 0).
+    let mut parts: Vec<MapPart<'_>> = Vec::with_capacity(row_bands.len());
+    if let Some(map) = map.as_deref_mut() {
+        let mut rest = map;
+        let mut at = 0;
+        for next in row_bands.iter().skip(1).map(|(r, _)| scan.row_start(r[0])) {
+            let (part, tail) = rest.split_at_mut(next - at);
+            parts.push(Some((part, at)));
+            (rest, at) = (tail, next);
+        }
+        parts.push(Some((rest, at)));
+    } else {
+        parts.resize_with(row_bands.len(), || None);
+    }
+    let mut voxels: Vec<Voxels<K>> = row_bands
+        .par_iter()
+        .zip(parts.par_iter_mut())
+        .with_min_len(1)
+        .map(|(&(rows, y_of_v), part)| {
+            let part = part.as_mut().map(|(m, at)| (&mut **m, *at));
+            pass(scan, grid, seen, rows, y_of_v, part)
+        })
+        .collect();
+    let mut merged = voxels.remove(0);
+    let last = voxels.len();
+    let remaps: Vec<Vec<u32>> = (voxels.iter().enumerate())
+        .map(|(b, band)| merged.absorb(band, b + 1 < last))
+        .collect();
+    drop(voxels);
+    // Each later band's pixels from its own voxel numbers to the merged ones.
+    parts
+        .par_iter_mut()
+        .skip(1)
+        .zip(remaps.par_iter())
+        .for_each(|(part, remap)| {
+            if let Some((part, _)) = part {
+                for v in part.iter_mut().filter(|v| **v >= 0) {
+                    *v = remap[*v as usize] as i32;
+                }
+            }
+        });
+    DepthVoxels {
+        points: merged.finish(),
+        voxel_of_pixel: map,
+    }
+}
+
+/// The voxel pass over the rows `rows` (and their `y_of_v`) of `scan`,
+/// writing each pixel's voxel (this pass's numbering) to `map` if given.
+#[inline(always)]
+fn band_pass<K: Key>(
+    scan: &RowScan<'_>,
+    grid: Grid,
+    max_points: usize,
+    rows: &[usize],
+    y_of_v: &[f32],
+    mut map: MapPart<'_>,
+) -> Voxels<K> {
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
-    let mut voxels = Voxels::<K>::new(grid, seen);
-    let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
+    let mut voxels = Voxels::<K>::new(grid, max_points);
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
     let mut weight = vec![0f32; ncols];
     let mut slots = vec![0u32; ncols];
-    for (&v, &y_of_v) in scan.rows.iter().zip(&scan.y_of_v) {
+    for (&v, &y_of_v) in rows.iter().zip(y_of_v) {
         scan.fill_z(v, &mut z_row);
         for i in 0..ncols {
             let keep = scan.keep(z_row[i]);
@@ -934,17 +1156,14 @@ fn depth_pass<K: Key>(
                 map.is_some().then_some(&mut slots[start..end]),
             );
         }
-        if let Some(map) = map.as_mut() {
-            let row = scan.row_start(v);
+        if let Some((map, at)) = map.as_mut() {
+            let row = scan.row_start(v) - *at;
             for ((&u, &slot), &w) in scan.cols.iter().zip(&slots).zip(&weight) {
                 map[row + u] = if w != 0.0 { slot as i32 } else { -1 };
             }
         }
     }
-    DepthVoxels {
-        points: voxels.finish(),
-        voxel_of_pixel: map,
-    }
+    voxels
 }
 
 #[cfg(test)]
@@ -1211,6 +1430,54 @@ mod tests {
                 let no_map = depth_to_voxels(image, &intr, &opts, 0.004, false).unwrap();
                 assert_eq!(no_map.points, want.points);
                 assert!(no_map.voxel_of_pixel.is_none());
+            }
+        }
+    }
+
+    /// Bands of rows on a pool's threads give the one-pass result bit for
+    /// bit: voxels a seam splits (small voxels), voxels spanning whole
+    /// bands (0.5 m, so band 2 meets voxels of band 0 that band 1 never
+    /// touched), and 64-bit keys (0.5 mm over a 10 m wide grid).
+    #[test]
+    fn bands_on_threads_give_the_one_pass_result() {
+        // Large enough to split even with stride 2 (PARALLEL_MIN_PIXELS).
+        let (w, h) = (1400, 200);
+        let depth = depth_image(w, h);
+        let intr = Intrinsics::new(w, h, 60.0, 61.0, 700.3, 99.1).unwrap();
+        let metres: Vec<f32> = depth.iter().map(|&d| f32::from(d) * 1e-3).collect();
+        let strided = DepthOptions {
+            border_px: 5,
+            stride: 2,
+            ..Default::default()
+        };
+        for (image, opts) in [
+            (DepthImage::U16(&depth), DepthOptions::default()),
+            (DepthImage::F32(&metres), DepthOptions::default()),
+            (DepthImage::U16(&depth), strided),
+        ] {
+            for voxel in [0.004, 0.05, 0.5, 0.0005] {
+                let serial = depth_to_voxels(image, &intr, &opts, voxel, true).unwrap();
+                assert!(!serial.points.is_empty());
+                for threads in [1, 2, 3, 5] {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
+                    let scan = RowScan::new(image, &intr, &opts).unwrap();
+                    let bands = pool.install(|| band_count(scan.rows.len(), scan.cols.len()));
+                    assert_eq!(bands, threads.min(scan.rows.len() / MIN_BAND_ROWS));
+                    for map in [true, false] {
+                        let got = pool
+                            .install(|| depth_to_voxels(image, &intr, &opts, voxel, map))
+                            .unwrap();
+                        assert_eq!(
+                            got.points, serial.points,
+                            "{threads} threads, voxel {voxel}"
+                        );
+                        let want = map.then(|| serial.voxel_of_pixel.clone()).flatten();
+                        assert_eq!(got.voxel_of_pixel, want, "{threads} threads, voxel {voxel}");
+                    }
+                }
             }
         }
     }
