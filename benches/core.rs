@@ -15,7 +15,8 @@
 //!
 //! Everything runs inside a 1-thread rayon pool, so the numbers are
 //! single-core; then the voxel pass and the whole chain again in a 2-thread
-//! pool (the voxel pass of a depth image is the stage that splits). The
+//! pool (the voxel pass of a depth image is the stage that splits), and the
+//! voxel pass once more in two bands from outside a pool, as from Python. The
 //! allocator is mimalloc with the purge delay of the `pointgrasp` wheel.
 //! `cargo bench -p pg-core` takes about a minute.
 
@@ -27,7 +28,7 @@ use pg_core::outlier::statistical_outlier_removal;
 use pg_core::pca::{pca_box, plane_aligned_box};
 use pg_core::plane::{segment_plane, PlaneOptions};
 use pg_core::prism::{prism_crop, PrismOptions};
-use pg_core::voxel::{depth_to_voxels, voxel_down_sample};
+use pg_core::voxel::{depth_to_voxels, depth_to_voxels_in, voxel_down_sample, Bands};
 use pg_core::Point3;
 use rand_core::{RngCore, SeedableRng};
 use rand_pcg::Pcg64;
@@ -363,6 +364,26 @@ fn bench_two_threads(c: &mut Criterion, frame: &Frame) {
     g.finish();
 }
 
+/// The voxel pass in two bands from outside a pool, the second on a thread
+/// started for the call ([`Bands::Threads`]): what `depth_to_voxels` does
+/// from Python after `set_num_threads(2)`.
+fn bench_own_threads(c: &mut Criterion, frame: &Frame) {
+    let mut g = c.benchmark_group("848x480, 2 threads of the call's own");
+    g.bench_function("depth_to_voxels", |b| {
+        b.iter(|| {
+            depth_to_voxels_in(
+                DepthImage::U16(black_box(&frame.depth_mm)),
+                &frame.intr,
+                &depth_opts(),
+                VOXEL_M,
+                false,
+                Bands::Threads(2),
+            )
+        })
+    });
+    g.finish();
+}
+
 fn main() -> Result<(), BoxError> {
     // The wheel's purge delay (see pg-py): freed pages stay for a second.
     // SAFETY: sets a plain integer option (15: `mi_option_purge_delay`).
@@ -389,5 +410,13 @@ fn main() -> Result<(), BoxError> {
         bench_two_threads(&mut c, &frame);
         c.final_summary();
     });
+    // Outside any pool, as the Python bindings call it.
+    let mut c = Criterion::default()
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .configure_from_args();
+    bench_own_threads(&mut c, &frame);
+    c.final_summary();
     Ok(())
 }

@@ -318,8 +318,9 @@ def test_same_seed_same_result_on_one_and_two_threads(seed):
 )
 def test_depth_to_voxels_is_the_same_on_one_two_and_three_threads(seed, voxel, metres, pixel_map):
     # The same voxels, order, sums and pixel map bit for bit, whatever the
-    # pool size (the core's banded pass, used inside a pool of more than one
-    # thread, has its own test beside the code: pg-core's voxel tests).
+    # thread count: with n > 1 this 424x240 frame is read in n bands of rows
+    # on threads of the call's own, merged (pg-core's voxel tests also check
+    # the bands on a rayon pool).
     frame = synthetic_frame.render(
         424,
         240,

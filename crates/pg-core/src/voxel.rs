@@ -944,9 +944,40 @@ pub fn depth_to_voxels(
     voxel: f64,
     pixel_map: bool,
 ) -> Result<DepthVoxels> {
+    depth_to_voxels_in(depth, intr, opts, voxel, pixel_map, Bands::Pool)
+}
+
+/// How the voxel pass of a depth image is spread over threads. Every choice
+/// gives the same voxels, order and bits ([`depth_pass`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bands {
+    /// A band of rows per thread of the rayon pool the call runs in; one
+    /// band, on the calling thread, outside a pool (the crate doc).
+    Pool,
+    /// Up to `n` bands: the first on the calling thread, each other on a
+    /// thread started for the call (about 50 µs here). For callers outside a
+    /// rayon pool, such as the Python bindings: handing the call to a pool
+    /// worker costs a wake-up, and the pool's idle workers spin afterwards
+    /// on the cores the caller needs.
+    Threads(usize),
+}
+
+/// [`depth_to_voxels`] with the bands of rows of its voxel pass spread as
+/// `bands` says; small images stay one band ([`PARALLEL_MIN_PIXELS`]).
+///
+/// # Errors
+/// As [`depth_to_voxels`].
+pub fn depth_to_voxels_in(
+    depth: DepthImage<'_>,
+    intr: &Intrinsics,
+    opts: &DepthOptions,
+    voxel: f64,
+    pixel_map: bool,
+    bands: Bands,
+) -> Result<DepthVoxels> {
     crate::check_positive(voxel, "voxel")?;
     let scan = RowScan::new(depth, intr, opts)?;
-    depth_voxels(&scan, intr.pixel_count(), voxel, pixel_map)
+    depth_voxels(&scan, intr.pixel_count(), voxel, pixel_map, bands)
 }
 
 /// The grid of a depth image's points and how many pixels have one, or
@@ -971,6 +1002,7 @@ fn depth_voxels(
     pixel_count: usize,
     voxel: f64,
     pixel_map: bool,
+    bands: Bands,
 ) -> Result<DepthVoxels> {
     let Some((grid, seen)) = depth_grid(scan, voxel)? else {
         return Ok(DepthVoxels {
@@ -979,9 +1011,25 @@ fn depth_voxels(
         });
     };
     Ok(if grid.fits_u32() {
-        depth_pass::<u32>(scan, grid, seen, pixel_count, pixel_map, band_pass_u32)
+        depth_pass::<u32>(
+            scan,
+            grid,
+            seen,
+            pixel_count,
+            pixel_map,
+            bands,
+            band_pass_u32,
+        )
     } else {
-        depth_pass::<u64>(scan, grid, seen, pixel_count, pixel_map, band_pass_u64)
+        depth_pass::<u64>(
+            scan,
+            grid,
+            seen,
+            pixel_count,
+            pixel_map,
+            bands,
+            band_pass_u64,
+        )
     })
 }
 
@@ -994,15 +1042,18 @@ pub const PARALLEL_MIN_PIXELS: usize = 1 << 16;
 const MIN_BAND_ROWS: usize = 32;
 
 /// How many bands of rows the voxel pass of a `rows x cols` scan runs in:
-/// one per thread of the rayon pool it runs in (outside one, or for a small
-/// image, a single band on the calling thread: the crate doc).
-fn band_count(rows: usize, cols: usize) -> usize {
-    if rayon::current_thread_index().is_none() || rows.saturating_mul(cols) < PARALLEL_MIN_PIXELS {
+/// as `bands` asks ([`Bands::Pool`]: one per thread of the rayon pool it
+/// runs in, one outside a pool), and one for a small image.
+fn band_count(rows: usize, cols: usize, bands: Bands) -> usize {
+    let threads = match bands {
+        Bands::Pool if rayon::current_thread_index().is_none() => 1,
+        Bands::Pool => rayon::current_num_threads(),
+        Bands::Threads(n) => n,
+    };
+    if threads <= 1 || rows.saturating_mul(cols) < PARALLEL_MIN_PIXELS {
         return 1;
     }
-    rayon::current_num_threads()
-        .min(rows / MIN_BAND_ROWS)
-        .max(1)
+    threads.min(rows / MIN_BAND_ROWS).max(1)
 }
 
 /// A band's share of the per-pixel voxel map: the slice of the pixels from
@@ -1040,8 +1091,8 @@ simd_dispatch! {
 }
 
 /// The voxel pass of [`depth_voxels`] with `K` keys: over all rows at once,
-/// or (in a rayon pool, [`band_count`]) over bands of rows on the pool's
-/// threads, merged in row order ([`Voxels::absorb`]). Either way the same
+/// or ([`band_count`]) over bands of rows on the pool's threads or on
+/// threads of its own ([`Bands`]), merged in row order ([`Voxels::absorb`]). Either way the same
 /// voxels in the same order with the same bits: the sums are exact (module
 /// doc), so a voxel's sum does not depend on which band added which of its
 /// points, and the voxels first touched in band `b` come after all those of
@@ -1052,12 +1103,13 @@ fn depth_pass<K: Key>(
     seen: usize,
     pixel_count: usize,
     pixel_map: bool,
+    spread: Bands,
     pass: BandPass<K>,
 ) -> DepthVoxels {
     use rayon::prelude::*;
     let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
     let (rows, y_of_v) = (&scan.rows[..], &scan.y_of_v[..]);
-    let bands = band_count(rows.len(), scan.cols.len());
+    let bands = band_count(rows.len(), scan.cols.len(), spread);
     if bands <= 1 {
         let voxels = pass(
             scan,
@@ -1089,26 +1141,30 @@ fn depth_pass<K: Key>(
     } else {
         parts.resize_with(row_bands.len(), || None);
     }
-    let mut voxels: Vec<Voxels<K>> = row_bands
-        .par_iter()
-        .zip(parts.par_iter_mut())
-        .with_min_len(1)
-        .map(|(&(rows, y_of_v), part)| {
-            let part = part.as_mut().map(|(m, at)| (&mut **m, *at));
-            pass(scan, grid, seen, rows, y_of_v, part)
-        })
-        .collect();
+    let run_band = |&(rows, y_of_v): &(&[usize], &[f32]), part: &mut MapPart<'_>| {
+        let part = part.as_mut().map(|(m, at)| (&mut **m, *at));
+        pass(scan, grid, seen, rows, y_of_v, part)
+    };
+    let mut voxels: Vec<Voxels<K>> = match spread {
+        Bands::Pool => (row_bands.par_iter().zip(parts.par_iter_mut()))
+            .with_min_len(1)
+            .map(|(band, part)| run_band(band, part))
+            .collect(),
+        Bands::Threads(_) => on_own_threads(&row_bands, &mut parts, run_band),
+    };
     let mut merged = voxels.remove(0);
     let last = voxels.len();
     let remaps: Vec<Vec<u32>> = (voxels.iter().enumerate())
         .map(|(b, band)| merged.absorb(band, b + 1 < last))
         .collect();
     drop(voxels);
-    // Each later band's pixels from its own voxel numbers to the merged ones.
+    // Each later band's pixels from its own voxel numbers to the merged ones
+    // (on the pool in a pool; a plain loop outside one, which is inline).
     parts
         .par_iter_mut()
         .skip(1)
         .zip(remaps.par_iter())
+        .with_min_len(crate::par_min_len(1))
         .for_each(|(part, remap)| {
             if let Some((part, _)) = part {
                 for v in part.iter_mut().filter(|v| **v >= 0) {
@@ -1120,6 +1176,53 @@ fn depth_pass<K: Key>(
         points: merged.finish(),
         voxel_of_pixel: map,
     }
+}
+
+/// `run_band` over every band and its part of the pixel map: the first on
+/// the calling thread, the others on scoped threads started here, results
+/// in band order. A thread that cannot be started (a process at its thread
+/// or memory limit) leaves its band to the calling thread; a panic in a
+/// band is passed on to the caller, as on one thread.
+fn on_own_threads<B: Sync, P: Send, R: Send>(
+    bands: &[B],
+    parts: &mut [P],
+    run_band: impl Fn(&B, &mut P) -> R + Sync,
+) -> Vec<R> {
+    use std::sync::{Mutex, PoisonError};
+    // A band's part waits in its slot for whichever thread runs the band: a
+    // thread that fails to start drops its closure, not the part.
+    let slots: Vec<Mutex<Option<&mut P>>> = parts.iter_mut().map(|p| Mutex::new(Some(p))).collect();
+    let run = |i: usize| {
+        let part = slots[i]
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take();
+        part.map(|part| run_band(&bands[i], part))
+    };
+    let run = &run;
+    std::thread::scope(|scope| {
+        let started: Vec<_> = (1..bands.len())
+            .map(|i| {
+                std::thread::Builder::new()
+                    .name("pointgrasp-band".into())
+                    .spawn_scoped(scope, move || run(i))
+                    .ok()
+            })
+            .collect();
+        let mut out = Vec::with_capacity(bands.len());
+        out.extend(run(0));
+        for (i, thread) in (1..).zip(started) {
+            out.extend(match thread {
+                Some(thread) => thread
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+                None => run(i),
+            });
+        }
+        // Each slot is taken once, by the one thread that runs its band.
+        debug_assert_eq!(out.len(), bands.len());
+        out
+    })
 }
 
 /// The voxel pass over the rows `rows` (and their `y_of_v`) of `scan`,
@@ -1464,18 +1567,24 @@ mod tests {
                         .build()
                         .unwrap();
                     let scan = RowScan::new(image, &intr, &opts).unwrap();
-                    let bands = pool.install(|| band_count(scan.rows.len(), scan.cols.len()));
-                    assert_eq!(bands, threads.min(scan.rows.len() / MIN_BAND_ROWS));
+                    let (rows, cols) = (scan.rows.len(), scan.cols.len());
+                    let bands = pool.install(|| band_count(rows, cols, Bands::Pool));
+                    assert_eq!(bands, threads.min(rows / MIN_BAND_ROWS));
+                    assert_eq!(band_count(rows, cols, Bands::Threads(threads)), bands);
+                    assert_eq!(band_count(rows, cols, Bands::Pool), 1, "outside a pool");
                     for map in [true, false] {
-                        let got = pool
+                        let in_pool = pool
                             .install(|| depth_to_voxels(image, &intr, &opts, voxel, map))
                             .unwrap();
-                        assert_eq!(
-                            got.points, serial.points,
-                            "{threads} threads, voxel {voxel}"
-                        );
+                        // Bands on threads of the call's own, from outside a pool.
+                        let own = Bands::Threads(threads);
+                        let on_own = depth_to_voxels_in(image, &intr, &opts, voxel, map, own);
                         let want = map.then(|| serial.voxel_of_pixel.clone()).flatten();
-                        assert_eq!(got.voxel_of_pixel, want, "{threads} threads, voxel {voxel}");
+                        for (how, got) in [("pool", in_pool), ("own threads", on_own.unwrap())] {
+                            let what = format!("{threads} threads ({how}), voxel {voxel}");
+                            assert_eq!(got.points, serial.points, "{what}");
+                            assert_eq!(got.voxel_of_pixel, want, "{what}");
+                        }
                     }
                 }
             }

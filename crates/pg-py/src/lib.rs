@@ -154,10 +154,13 @@ fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> pg_core::Result<T> + Send) -
     run_on(py, f, (!inline).then_some(&pool))
 }
 
-/// As [`run`], for core functions without parallel loops (depth, voxel,
-/// hull, prism, PCA): always on the calling thread, whatever the pool size.
-/// On the pool they would gain nothing, pay the hand-off, and share the
-/// cores with the pool's idle workers, which spin before they sleep.
+/// As [`run`], always on the calling thread, whatever the pool size: for
+/// core functions without parallel loops (depth, voxel, hull, prism, PCA,
+/// primitive fits, object recovery, the grasp without outlier removal), and
+/// DBSCAN (only its sparse-cloud fallback has one). On the pool they would
+/// gain nothing, pay the hand-off (with 2 threads the pipeline's per-object
+/// grasps and recovery took 30-80 % longer), and share the cores with the
+/// pool's idle workers, which spin before they sleep.
 fn run_serial<T: Send>(
     py: Python<'_>,
     f: impl FnOnce() -> pg_core::Result<T> + Send,
@@ -443,7 +446,9 @@ fn depth_to_points<'py>(
 /// points, voxels, order and sums) without materialising the full cloud.
 /// Returns `(points (M, 3) float32, voxel_of_pixel)`, where
 /// `voxel_of_pixel` is `None`, or with `pixel_map=True` an (H, W) int32
-/// image of each pixel's voxel (-1: no point).
+/// image of each pixel's voxel (-1: no point). With `set_num_threads(n)`,
+/// n > 1, an image of 65,536 pixels or more is read in up to n bands of
+/// rows at once; the result is the same to the bit.
 #[pyfunction]
 #[pyo3(signature = (depth, fx, fy, cx, cy, voxel, *, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1, pixel_map=false))]
 #[allow(clippy::too_many_arguments)]
@@ -474,8 +479,12 @@ fn depth_to_voxels<'py>(
         stride,
     }
     .into_core()?;
+    // Bands of rows on threads of the call's own, as many as
+    // `set_num_threads` allows (bit-identical to one pass): the pool's
+    // hand-off and its spinning idle workers cost more than the split saves.
+    let bands = pg_core::voxel::Bands::Threads(pool()?.current_num_threads());
     let out = run_serial(py, || {
-        pg_core::voxel::depth_to_voxels(image, &intr, &opts, voxel, pixel_map)
+        pg_core::voxel::depth_to_voxels_in(image, &intr, &opts, voxel, pixel_map, bands)
     })?;
     let map = match out.voxel_of_pixel {
         Some(map) => Some(PyArray1::from_vec(py, map).reshape([height as usize, width as usize])?),
@@ -902,7 +911,7 @@ fn fit_primitives<'py>(
         iterations,
         threshold,
     };
-    let fits = run(py, || {
+    let fits = run_serial(py, || {
         // Validate shared arguments once so a bad call raises instead of returning [].
         pg_core::hull::plane_frame(&plane)?;
         pg_core::check_positive(threshold, "threshold")?;
@@ -967,7 +976,7 @@ fn points_near<'py>(
     let r = arrays::points(reference, "reference")?;
     let q = arrays::points(queries, "queries")?;
     let (r, q) = (r.as_slice("reference")?, q.as_slice("queries")?);
-    let idx = run(py, || pg_core::select::points_near(r, q, radius))?;
+    let idx = run_serial(py, || pg_core::select::points_near(r, q, radius))?;
     Ok(PyArray1::from_vec(py, idx))
 }
 
@@ -1047,7 +1056,7 @@ fn recover_objects<'py>(
         min_object_points: count(min_object_points, "min_object_points")?,
         join_surfaces,
     };
-    let out = run(py, || {
+    let out = run_serial(py, || {
         pg_core::recover::recover_objects(image, &intr, plane, pts, pixels, labels, &opts)
     })?;
     Ok((
@@ -1128,7 +1137,13 @@ fn grasp_object<'py>(
             .unwrap_or(d.irregular_elongation_ratio),
     };
     let out = PyDict::new(py);
-    let g = match run(py, || pg_core::grasp::grasp_object(pts, &plane, &opts))? {
+    // Its only parallel loop is the outlier removal's (off by default).
+    let grasp = || pg_core::grasp::grasp_object(pts, &plane, &opts);
+    let g = match if opts.outlier_neighbours > 0 {
+        run(py, grasp)
+    } else {
+        run_serial(py, grasp)
+    }? {
         Ok(g) => g,
         Err(why) => {
             out.set_item("rejected", why.name())?;
