@@ -72,11 +72,12 @@ test-python: $(VENV)/.built ## pytest
 test: install lint test-rust test-python ## Set up, lint, and run every test
 
 .PHONY: bench
-bench: install ## criterion benches + timings against Open3D, renderer, pipeline, live loop, handles
+bench: install ## criterion benches + timings against Open3D, renderer, pipeline (1 and 2 threads), live loop, handles
 	cargo bench -p pg-core
 	$(PY) benches/vs_open3d.py
 	$(PY) benches/render_vs_open3d.py
 	$(PY) benches/pipeline_vs_open3d.py
+	$(PY) benches/pipeline_threads.py
 	$(PY) benches/loop_latency.py
 	$(PY) benches/segmentation.py --rust-threads 1
 	$(PY) benches/handle_pipeline.py
