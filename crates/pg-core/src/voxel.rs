@@ -1158,20 +1158,20 @@ fn depth_pass<K: Key>(
         .map(|(b, band)| merged.absorb(band, b + 1 < last))
         .collect();
     drop(voxels);
-    // Each later band's pixels from its own voxel numbers to the merged ones
-    // (on the pool in a pool; a plain loop outside one, which is inline).
-    parts
-        .par_iter_mut()
-        .skip(1)
-        .zip(remaps.par_iter())
-        .with_min_len(crate::par_min_len(1))
-        .for_each(|(part, remap)| {
-            if let Some((part, _)) = part {
-                for v in part.iter_mut().filter(|v| **v >= 0) {
-                    *v = remap[*v as usize] as i32;
-                }
+    // Each later band's pixels from its own voxel numbers to the merged ones:
+    // on the pool in a pool; with threads of its own, in a plain loop (a
+    // parallel iterator there would start rayon's global pool).
+    let renumber = |(part, remap): (&mut MapPart<'_>, &Vec<u32>)| {
+        if let Some((part, _)) = part {
+            for v in part.iter_mut().filter(|v| **v >= 0) {
+                *v = remap[*v as usize] as i32;
             }
-        });
+        }
+    };
+    match spread {
+        Bands::Pool => (parts.par_iter_mut().skip(1).zip(remaps.par_iter())).for_each(renumber),
+        Bands::Threads(_) => parts.iter_mut().skip(1).zip(&remaps).for_each(renumber),
+    }
     DepthVoxels {
         points: merged.finish(),
         voxel_of_pixel: map,
