@@ -13,6 +13,10 @@ reproducible; ``derandomize=True`` makes the example sequence fixed too.
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -352,3 +356,37 @@ def test_thread_count_round_trips():
         assert pointgrasp.get_num_threads() == 1
     with threads(2):
         assert pointgrasp.get_num_threads() == 2
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="counts threads in /proc")
+def test_depth_to_voxels_and_the_thread_count_start_no_pool():
+    # In a fresh interpreter: asking for the thread count, and a depth -> voxel
+    # call (its bands run on threads of its own, joined before it returns),
+    # leave no thread behind; the pool's workers start only with a call that
+    # uses the pool.
+    script = textwrap.dedent(
+        """
+        import os, numpy as np, pointgrasp.geometry as g
+        def tasks():
+            return len(os.listdir("/proc/self/task"))
+        depth = np.full((480, 848), 700, np.uint16)
+        before = tasks()
+        n = g.get_num_threads()
+        g.depth_to_voxels(depth, 600.0, 600.0, 424.0, 240.0, 0.004)
+        after_voxels = tasks()
+        pts = np.random.default_rng(0).random((300_000, 3)).astype(np.float32)
+        g.segment_plane(pts, distance_threshold=0.01, seed=0)
+        print(n, before, after_voxels, tasks())
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    ).stdout.split()
+    n, before, after_voxels, after_pool = map(int, out)
+    assert after_voxels == before
+    if n > 1:
+        assert after_pool == before + n, "the pool starts with a call that uses it"

@@ -780,8 +780,9 @@ impl<K: Key> Voxels<K> {
     /// are entered in this pass's tables too, for a band still to come.
     /// Returns, per voxel of `band` (its numbering), the merged voxel.
     ///
-    /// O(voxels of `band`): one table lookup per super-cell, a scan of its
-    /// block, and an add or a push per voxel.
+    /// O(`band`'s table and voxels): a walk of its super-cell table (sized
+    /// by its share of the image's pixels, [`depth_pass`]), one lookup per
+    /// super-cell, a scan of its block, and an add or a push per voxel.
     fn absorb(&mut self, band: &Self, index_new: bool) -> Vec<u32> {
         let band_slots = band.next_slot as usize;
         // Per slot of `band`: its slot here (0: none yet).
@@ -1225,19 +1226,26 @@ fn on_own_threads<B: Sync, P: Send, R: Send>(
     })
 }
 
-/// The voxel pass over the rows `rows` (and their `y_of_v`) of `scan`,
-/// writing each pixel's voxel (this pass's numbering) to `map` if given.
+/// The voxel pass over the rows `rows` (and their `y_of_v`) of `scan`, of
+/// whose pixels `seen` make a point, writing each pixel's voxel (this
+/// pass's numbering) to `map` if given.
 #[inline(always)]
 fn band_pass<K: Key>(
     scan: &RowScan<'_>,
     grid: Grid,
-    max_points: usize,
+    seen: usize,
     rows: &[usize],
     y_of_v: &[f32],
     mut map: MapPart<'_>,
 ) -> Voxels<K> {
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
+    // Tables sized for the band's own pixels, not the image's (a capacity
+    // hint: they grow past it). Sized for the image, n bands reserved n
+    // times the memory of one pass (a 4000x3000 frame on 8 threads ran out
+    // under a 1 GB limit), and absorbing a band walked a table of the whole
+    // image's size.
+    let max_points = seen.min(rows.len().saturating_mul(ncols));
     let mut voxels = Voxels::<K>::new(grid, max_points);
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
     let mut weight = vec![0f32; ncols];
@@ -1589,6 +1597,39 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A band's tables are sized for its rows, not for the whole image.
+    #[test]
+    fn band_tables_are_sized_for_the_band() {
+        let (w, h) = (1400, 200);
+        let depth = depth_image(w, h);
+        let intr = Intrinsics::new(w, h, 600.0, 610.0, 700.3, 99.1).unwrap();
+        let scan = RowScan::new(DepthImage::U16(&depth), &intr, &DepthOptions::default()).unwrap();
+        let (grid, seen) = depth_grid(&scan, 0.004).unwrap().unwrap();
+        let whole = band_pass::<u32>(&scan, grid, seen, &scan.rows, &scan.y_of_v, None);
+        let rows = MIN_BAND_ROWS;
+        let band = band_pass::<u32>(
+            &scan,
+            grid,
+            seen,
+            &scan.rows[..rows],
+            &scan.y_of_v[..rows],
+            None,
+        );
+        let share = rows * w as usize;
+        assert!(seen > 4 * share, "the band is a small part of the image");
+        assert!(
+            band.sums.capacity() <= share,
+            "{} sums",
+            band.sums.capacity()
+        );
+        assert!(
+            band.supers.entries.len() <= share / 16,
+            "{} entries",
+            band.supers.entries.len()
+        );
+        assert!(4 * band.supers.entries.len() <= whole.supers.entries.len());
     }
 
     #[test]

@@ -18,7 +18,7 @@ use numpy::{
     PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// mimalloc serves every Rust allocation of the extension, including the
@@ -112,11 +112,28 @@ const PLANE_PARALLEL_MIN_POINTS: usize = 250_000;
 /// tens of megabytes of address space, so an unbounded count aborted the
 /// process under an address-space limit (`ulimit -v`) instead of raising.
 fn max_threads() -> usize {
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    (4 * cores).min(1024)
+    (4 * default_threads()).min(1024)
 }
 
 static POOL: Mutex<Option<Arc<rayon::ThreadPool>>> = Mutex::new(None);
+/// The thread count `set_num_threads` last set (0: never, the default).
+/// Read by calls that start threads of their own, so that asking for the
+/// count does not start the pool's workers.
+static THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// The default thread count: one per core.
+fn default_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
+}
+
+/// The number of threads the core uses: what `set_num_threads` set, or one
+/// per core.
+fn thread_count() -> usize {
+    match THREADS.load(Ordering::Relaxed) {
+        0 => default_threads(),
+        n => n,
+    }
+}
 
 fn build_pool(n: usize) -> PyResult<Arc<rayon::ThreadPool>> {
     rayon::ThreadPoolBuilder::new()
@@ -134,10 +151,7 @@ fn pool() -> PyResult<Arc<rayon::ThreadPool>> {
     if let Some(p) = guard.as_ref() {
         return Ok(p.clone());
     }
-    let n = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    let p = build_pool(n)?;
+    let p = build_pool(thread_count())?;
     *guard = Some(p.clone());
     Ok(p)
 }
@@ -277,16 +291,19 @@ fn set_num_threads(#[pyo3(from_py_with = int_arg)] n: i128) -> PyResult<()> {
         ));
     }
     let p = build_pool(n)?;
-    *POOL
+    let mut guard = POOL
         .lock()
-        .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))? = Some(p);
+        .map_err(|_| errors::InternalError::new_err("thread pool lock poisoned"))?;
+    *guard = Some(p);
+    // Under the pool's lock, so that the count and the pool agree.
+    THREADS.store(n, Ordering::Relaxed);
     Ok(())
 }
 
 /// The number of worker threads the core uses.
 #[pyfunction]
-fn get_num_threads() -> PyResult<usize> {
-    Ok(pool()?.current_num_threads())
+fn get_num_threads() -> usize {
+    thread_count()
 }
 
 /// (points (N, 3) f32, one u32 index per point).
@@ -447,8 +464,9 @@ fn depth_to_points<'py>(
 /// Returns `(points (M, 3) float32, voxel_of_pixel)`, where
 /// `voxel_of_pixel` is `None`, or with `pixel_map=True` an (H, W) int32
 /// image of each pixel's voxel (-1: no point). With `set_num_threads(n)`,
-/// n > 1, an image of 65,536 pixels or more is read in up to n bands of
-/// rows at once; the result is the same to the bit.
+/// n > 1, an image with 65,536 pixels or more kept by the border band and
+/// the stride is read in up to n bands of rows at once (at least 32 kept
+/// rows each); the result is the same to the bit.
 #[pyfunction]
 #[pyo3(signature = (depth, fx, fy, cx, cy, voxel, *, depth_scale=1000.0, min_depth_m=0.0, max_depth_m=f64::INFINITY, border_px=0, stride=1, pixel_map=false))]
 #[allow(clippy::too_many_arguments)]
@@ -482,7 +500,7 @@ fn depth_to_voxels<'py>(
     // Bands of rows on threads of the call's own, as many as
     // `set_num_threads` allows (bit-identical to one pass): the pool's
     // hand-off and its spinning idle workers cost more than the split saves.
-    let bands = pg_core::voxel::Bands::Threads(pool()?.current_num_threads());
+    let bands = pg_core::voxel::Bands::Threads(thread_count());
     let out = run_serial(py, || {
         pg_core::voxel::depth_to_voxels_in(image, &intr, &opts, voxel, pixel_map, bands)
     })?;
