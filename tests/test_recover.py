@@ -97,6 +97,25 @@ def test_matches_brute_force_reference(seed):
         np.testing.assert_array_equal(pts[a:b], want_pts)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_either_sign_of_the_plane_recovers_and_grasps_the_same(seed):
+    # Open3D's segment_plane returns either sign: heights are measured toward
+    # the camera whichever the caller passes, as prism_crop measures them.
+    frame = sf.render(424, 240, seed=seed, objects=sf.random_objects(seed, n_boxes=2, n_spheres=2))
+    plane, cpts, cpix, labels = _coarse(frame)
+    away = -np.asarray(plane)
+    toward = _recover(frame, plane, cpts, cpix, labels)
+    flipped = _recover(frame, away, cpts, cpix, labels)
+    assert len(toward[3]) >= 2
+    for a, b in zip(toward, flipped):
+        np.testing.assert_array_equal(a, b)
+    pts, _, offsets, _ = toward
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        obj = np.ascontiguousarray(pts[a:b])
+        assert repr(g.grasp_object(obj, plane)) == repr(g.grasp_object(obj, away))
+        assert repr(g.fit_primitives(obj, plane)) == repr(g.fit_primitives(obj, away))
+
+
 def test_noise_labels_and_small_clusters_recover_nothing():
     frame = sf.render(424, 240, seed=5)
     plane, cpts, cpix, labels = _coarse(frame)

@@ -8,9 +8,10 @@ z forward); float64 input is accepted and converted. Unaligned arrays are copied
 once; numpy masked arrays are rejected (``InvalidInputError``: pass
 ``x.filled(...)`` or the unmasked entries, the mask is not applied for you).
 
-Planes may come with either sign: ``prism_crop`` and ``plane_aligned_box(es)``
-measure heights toward the camera centre (the origin), flipping a plane that faces
-away, as PCL's ExtractPolygonalPrismData does. ``pca_box`` is the PCA box of all
+Planes may come with either sign: ``prism_crop``, ``plane_aligned_box(es)``,
+``fit_primitives``, ``grasp_object`` and ``recover_objects`` measure heights toward
+the camera centre (the origin), flipping a plane that faces away, as PCL's
+ExtractPolygonalPrismData does. ``pca_box`` is the PCA box of all
 points, not Open3D's OBB (PCA of the 3-D hull's vertices); see its docstring.
 
 See each function's docstring (``help(pointgrasp.geometry.segment_plane)``)

@@ -27,7 +27,7 @@
 
 use crate::hull::plane_frame;
 use crate::linalg::to_f64;
-use crate::pca::{plane_aligned_box, OrientedBox};
+use crate::pca::{plane_aligned_box, plane_toward_camera, OrientedBox};
 use crate::{PgError, Point3, Result};
 use nalgebra::{Matrix3, Matrix4, Vector2, Vector3, Vector4};
 use rand_core::{RngCore, SeedableRng};
@@ -384,7 +384,7 @@ fn check(points: &[Point3], need: usize, opts: &FitOptions) -> Result<()> {
 /// As [`fit_sphere`]; bad plane.
 pub fn fit_upright_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions) -> Result<Fit> {
     check(points, 3, opts)?;
-    let f = plane_frame(plane)?;
+    let f = plane_frame(&plane_toward_camera(plane))?;
     let heights: Vec<f64> = points.iter().map(|p| f.height(p)).collect();
     let top = heights.iter().copied().fold(0.0f64, f64::max);
     // Top-cap points project inside the circle and would pull it inward:
@@ -421,7 +421,7 @@ pub fn fit_upright_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptio
 /// As [`fit_sphere`]; bad plane or a degenerate footprint.
 pub fn fit_lying_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptions) -> Result<Fit> {
     check(points, 3, opts)?;
-    let f = plane_frame(plane)?;
+    let f = plane_frame(&plane_toward_camera(plane))?;
     // The axis is the major principal direction of the footprint: for a
     // long thin cylinder it is much steadier under noise than the edge
     // direction of the minimum-area rectangle.

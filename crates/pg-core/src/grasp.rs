@@ -31,7 +31,7 @@ use crate::fit::{
     fit_box, fit_lying_cylinder, fit_sphere, fit_upright_cylinder, Fit, FitOptions, Primitive,
 };
 use crate::hull::plane_frame;
-use crate::pca::{quantile_linear, trimmed_plane_aligned_box, OrientedBox};
+use crate::pca::{plane_toward_camera, quantile_linear, trimmed_plane_aligned_box, OrientedBox};
 use crate::{PgError, Point3, Result};
 use nalgebra::Vector3;
 
@@ -217,6 +217,9 @@ pub fn grasp_object(
     opts: &GraspOptions,
 ) -> Result<std::result::Result<ObjectGrasp, NotAnObject>> {
     check(opts)?;
+    // Heights toward the camera whichever sign the plane was given with,
+    // as the crop and the boxes measure them.
+    let plane = &plane_toward_camera(plane);
     let frame = plane_frame(plane)?;
     crate::check_finite(points, "points")?;
     if points.len() < 3 {
@@ -401,6 +404,7 @@ pub fn plausible(prim: &Primitive, plane: &[f64; 4], footprint: &OrientedBox) ->
     let over = 1.3; // the solid may be wider than what is seen of it
     let under = 1.1; // ... but not narrower than the seen footprint (noise margin)
     let noise_m = 0.003;
+    let plane = &plane_toward_camera(plane);
     let norm = (plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]).sqrt();
     let height =
         |c: &[f64; 3]| (c[0] * plane[0] + c[1] * plane[1] + c[2] * plane[2] + plane[3]) / norm;
@@ -687,6 +691,32 @@ mod tests {
         let pts = box_top_and_front();
         let g = grasp_object(&pts, &PLANE, &opts).unwrap().unwrap();
         assert!(g.confidence.is_finite(), "{}", g.confidence);
+    }
+
+    /// Either sign of the same plane gives the same grasp and the same
+    /// plausibility: heights are measured toward the camera, as the crop and
+    /// the boxes measure them (Open3D's `segment_plane` returns either sign).
+    #[test]
+    fn either_sign_of_the_plane_gives_the_same_grasp() {
+        let away = PLANE.map(|c| 0.0 - c);
+        let opts = GraspOptions::default();
+        for pts in [sphere_front(0.035), box_top_and_front()] {
+            let toward = grasp_object(&pts, &PLANE, &opts).unwrap().unwrap();
+            let flipped = grasp_object(&pts, &away, &opts).unwrap().unwrap();
+            assert_eq!(toward, flipped);
+        }
+        let ball = sphere_front(0.035);
+        let ball_box = crate::pca::plane_aligned_box(&ball, &PLANE).unwrap();
+        let sphere = Primitive::Sphere {
+            center: [0.02, 0.01, 0.5 - 0.035],
+            radius: 0.035,
+        };
+        assert!(plausible(&sphere, &away, &ball_box));
+        let fit_opts = FitOptions::default();
+        for fit in [fit_upright_cylinder, fit_lying_cylinder] {
+            let (a, b) = (fit(&ball, &PLANE, &fit_opts), fit(&ball, &away, &fit_opts));
+            assert_eq!(a.unwrap().primitive, b.unwrap().primitive);
+        }
     }
 
     #[test]

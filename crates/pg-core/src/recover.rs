@@ -337,6 +337,8 @@ pub fn recover_objects(
         ));
     }
     crate::check_finite(coarse_points, "coarse_points")?;
+    // Heights toward the camera whichever sign the plane was given with.
+    let plane = crate::pca::plane_toward_camera(&plane);
     let norm = (plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]).sqrt();
     if !(norm > 1e-12 && norm.is_finite() && plane[3].is_finite()) {
         return Err(PgError::invalid(
@@ -524,6 +526,21 @@ mod tests {
             o,
         )
         .unwrap()
+    }
+
+    /// The plane's two signs recover the same objects: heights are measured
+    /// toward the camera either way.
+    #[test]
+    fn either_sign_of_the_plane_recovers_the_same_objects() {
+        let (d, i, plane) = scene();
+        let (c, labels) = coarse(&d, &i, 3);
+        let run = |plane: [f64; 4]| {
+            let img = DepthImage::U16(&d);
+            recover_objects(img, &i, plane, &c.points, &c.pixels, &labels, &opts(3)).unwrap()
+        };
+        let toward = run(plane);
+        assert_eq!(toward.offsets, vec![0, 100]);
+        assert_eq!(run(plane.map(|x| 0.0 - x)), toward);
     }
 
     #[test]
