@@ -378,7 +378,8 @@ fn check(points: &[Point3], need: usize, opts: &FitOptions) -> Result<()> {
     Ok(())
 }
 
-/// Fit a cylinder standing on `plane` (axis = plane normal, base on the plane).
+/// Fit a cylinder standing on `plane` (axis = plane normal, base on the
+/// plane; either sign of the plane, turned toward the camera).
 ///
 /// # Errors
 /// As [`fit_sphere`]; bad plane.
@@ -415,7 +416,8 @@ pub fn fit_upright_cylinder(points: &[Point3], plane: &[f64; 4], opts: &FitOptio
     Ok(score(prim, &all, opts.threshold))
 }
 
-/// Fit a cylinder lying on `plane`, its axis along the footprint's long side.
+/// Fit a cylinder lying on `plane` (either sign, turned toward the camera),
+/// its axis along the footprint's long side.
 ///
 /// # Errors
 /// As [`fit_sphere`]; bad plane or a degenerate footprint.

@@ -205,8 +205,9 @@ fn check(opts: &GraspOptions) -> Result<()> {
     Ok(())
 }
 
-/// Measure one object standing on `plane` (normal toward the camera) and
-/// place its grasp. `Ok(Err(reason))` when the cluster is not an object.
+/// Measure one object standing on `plane` (of either sign: heights are
+/// measured toward the camera, [`plane_toward_camera`]) and place its grasp.
+/// `Ok(Err(reason))` when the cluster is not an object.
 ///
 /// # Errors
 /// [`PgError`] for bad options, a bad plane, non-finite points, or fewer

@@ -283,8 +283,9 @@ fn join_along_surfaces(
 ///
 /// `coarse_points[i]` was back-projected from pixel `coarse_pixels[i]` and
 /// belongs to cluster `labels[i]` (-1: noise, ignored). `plane` is
-/// `[a, b, c, d]` with the normal toward the camera (heights positive above
-/// the table). Objects come out in ascending label order.
+/// `[a, b, c, d]` of either sign: it is turned toward the camera first
+/// ([`crate::pca::plane_toward_camera`]), so heights are positive above the
+/// table. Objects come out in ascending label order.
 ///
 /// # Errors
 /// [`PgError::Shape`] when the inputs' lengths disagree or the image does
