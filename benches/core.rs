@@ -28,7 +28,7 @@ use pg_core::outlier::statistical_outlier_removal;
 use pg_core::pca::{pca_box, plane_aligned_box};
 use pg_core::plane::{segment_plane, PlaneOptions};
 use pg_core::prism::{prism_crop, PrismOptions};
-use pg_core::voxel::{depth_to_voxels, depth_to_voxels_in, voxel_down_sample, Bands};
+use pg_core::voxel::{depth_to_voxels_in, voxel_down_sample, Bands, DepthVoxels};
 use pg_core::Point3;
 use rand_core::{RngCore, SeedableRng};
 use rand_pcg::Pcg64;
@@ -240,11 +240,17 @@ fn plane_opts() -> PlaneOptions {
     }
 }
 
+/// The frame's voxels (the bench's depth options and voxel), the voxel pass
+/// spread as `bands` says ([`Bands::Pool`]: what `depth_to_voxels` does).
+fn frame_voxels(frame: &Frame, bands: Bands) -> pg_core::Result<DepthVoxels> {
+    let image = DepthImage::U16(black_box(&frame.depth_mm));
+    depth_to_voxels_in(image, &frame.intr, &depth_opts(), VOXEL_M, false, bands)
+}
+
 /// The whole chain (depth to voxels in one pass, `depth_to_voxels`);
 /// returns its intermediates, and the full cloud for the per-stage benches.
 fn chain(frame: &Frame) -> pg_core::Result<Stages> {
-    let image = DepthImage::U16(&frame.depth_mm);
-    let down = depth_to_voxels(image, &frame.intr, &depth_opts(), VOXEL_M, false)?.points;
+    let down = frame_voxels(frame, Bands::Pool)?.points;
     let fit = segment_plane(&down, &plane_opts())?;
     let hull = plane_hull(&down, Some(&fit.inliers), &fit.plane)?;
     let crop = prism_crop(&down, &fit.plane, &hull.polygon, &PRISM)?;
@@ -304,15 +310,7 @@ fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
         b.iter(|| voxel_down_sample(black_box(&s.points), VOXEL_M))
     });
     g.bench_function("depth_to_voxels", |b| {
-        b.iter(|| {
-            depth_to_voxels(
-                DepthImage::U16(black_box(&frame.depth_mm)),
-                &frame.intr,
-                &depth_opts(),
-                VOXEL_M,
-                false,
-            )
-        })
+        b.iter(|| frame_voxels(frame, Bands::Pool))
     });
     g.bench_function("segment_plane", |b| {
         b.iter(|| segment_plane(black_box(&s.down), &plane_opts()))
@@ -348,15 +346,7 @@ fn bench_all(c: &mut Criterion, frame: &Frame) -> Result<(), BoxError> {
 fn bench_two_threads(c: &mut Criterion, frame: &Frame) {
     let mut g = c.benchmark_group("848x480, 2 threads");
     g.bench_function("depth_to_voxels", |b| {
-        b.iter(|| {
-            depth_to_voxels(
-                DepthImage::U16(black_box(&frame.depth_mm)),
-                &frame.intr,
-                &depth_opts(),
-                VOXEL_M,
-                false,
-            )
-        })
+        b.iter(|| frame_voxels(frame, Bands::Pool))
     });
     g.bench_function("whole chain", |b| {
         b.iter(|| chain(black_box(frame)).map(|s| s.clusters.len()))
@@ -370,16 +360,7 @@ fn bench_two_threads(c: &mut Criterion, frame: &Frame) {
 fn bench_own_threads(c: &mut Criterion, frame: &Frame) {
     let mut g = c.benchmark_group("848x480, 2 threads of the call's own");
     g.bench_function("depth_to_voxels", |b| {
-        b.iter(|| {
-            depth_to_voxels_in(
-                DepthImage::U16(black_box(&frame.depth_mm)),
-                &frame.intr,
-                &depth_opts(),
-                VOXEL_M,
-                false,
-                Bands::Threads(2),
-            )
-        })
+        b.iter(|| frame_voxels(frame, Bands::Threads(2)))
     });
     g.finish();
 }

@@ -1061,20 +1061,21 @@ fn band_count(rows: usize, cols: usize, bands: Bands) -> usize {
 /// its first row to the next band's, and the pixel index where it starts.
 type MapPart<'m> = Option<(&'m mut [i32], usize)>;
 
-/// The voxel pass over one band of rows (`rows`, with their `y_of_v`), as
-/// compiled by [`simd_dispatch!`] for `u32` or `u64` keys.
+/// The voxel pass over one band of rows (`rows`, with their `y_of_v`; `seen`
+/// kept pixels in the image), as compiled by [`simd_dispatch!`] for `u32` or
+/// `u64` keys.
 type BandPass<K> = fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Voxels<K>;
 
 simd_dispatch! {
     fn band_pass_u32(
         scan: &RowScan<'_>,
         grid: Grid,
-        max_points: usize,
+        seen: usize,
         rows: &[usize],
         y_of_v: &[f32],
         map: MapPart<'_>,
     ) -> Voxels<u32> {
-        band_pass::<u32>(scan, grid, max_points, rows, y_of_v, map)
+        band_pass::<u32>(scan, grid, seen, rows, y_of_v, map)
     }
 }
 
@@ -1082,12 +1083,12 @@ simd_dispatch! {
     fn band_pass_u64(
         scan: &RowScan<'_>,
         grid: Grid,
-        max_points: usize,
+        seen: usize,
         rows: &[usize],
         y_of_v: &[f32],
         map: MapPart<'_>,
     ) -> Voxels<u64> {
-        band_pass::<u64>(scan, grid, max_points, rows, y_of_v, map)
+        band_pass::<u64>(scan, grid, seen, rows, y_of_v, map)
     }
 }
 
@@ -1148,7 +1149,6 @@ fn depth_pass<K: Key>(
     };
     let mut voxels: Vec<Voxels<K>> = match spread {
         Bands::Pool => (row_bands.par_iter().zip(parts.par_iter_mut()))
-            .with_min_len(1)
             .map(|(band, part)| run_band(band, part))
             .collect(),
         Bands::Threads(_) => on_own_threads(&row_bands, &mut parts, run_band),
