@@ -22,7 +22,9 @@
 //! f32 rounding (so no possible vertex is dropped); only the band left
 //! along the boundary (about 1 % of a table seen by a depth camera, whose
 //! range cut is an arc: an octagon left a tenth) is projected in f64 for
-//! the steps above.
+//! the steps above. Most points are dropped sooner, by four of those
+//! edges' cost: inside the largest quadrilateral on the 16-gon's vertices
+//! by the same tolerance, a point is as far inside the 16-gon.
 //!
 //! Complexity: O(N) for the filters, O(M log M) for the sort of the M
 //! survivors (M = N in the worst case, a cloud on a circle), O(M) chain.
@@ -466,11 +468,11 @@ pub struct PlaneHull {
 /// Below this many points [`plane_hull`] goes straight to the f64 filters.
 const PREFILTER_MIN_POINTS: usize = 4096;
 
-/// The first [`BAND_EDGES`] edges of a convex polygon (repeated cyclically
-/// when it has fewer) as planes in the camera frame, `[ax, ay, az, b]` with
+/// The first `N` edges of a convex polygon (repeated cyclically when it
+/// has fewer) as planes in the camera frame, `[ax, ay, az, b]` with
 /// `a . p + b` the (f64) depth of `p`'s projection inside the edge, rounded
 /// to f32; and the largest `|b|`.
-fn edge_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; BAND_EDGES], f64) {
+fn edge_planes<const N: usize>(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; N], f64) {
     let mut largest = 0f64;
     let planes = std::array::from_fn(|i| {
         let [a, b, c] = lines[i % lines.len()];
@@ -487,6 +489,29 @@ fn edge_planes(frame: &PlaneFrame, lines: &[[f64; 3]]) -> ([[f32; 4]; BAND_EDGES
     (planes, largest)
 }
 
+/// Whether `p` is not more than `slope * |p|_1 + floor` inside every edge
+/// plane of `e` (coefficient k of edge i at `e[k][i]`). A function, not a
+/// closure: at 16 edges LLVM stopped inlining the closure into the SIMD
+/// build, and the test ran scalar.
+#[inline(always)]
+fn outside<const N: usize>(p: [f32; 3], e: &[[f32; N]; 4], slope: f32, floor: f32) -> bool {
+    let [x, y, z] = p;
+    let mut depth = f32::INFINITY;
+    let [ax, ay, az, b] = e;
+    for (((&ax, &ay), &az), &b) in ax.iter().zip(ay).zip(az).zip(b) {
+        // Fused: three FMAs an edge in the SIMD builds (exact products, so
+        // the error bound of `prefilter` only loosens).
+        let d = ax.mul_add(x, ay.mul_add(y, az.mul_add(z, b)));
+        depth = if d < depth { d } else { depth };
+    }
+    depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
+}
+
+/// Edge planes as coefficient columns: coefficient k of every edge.
+fn edge_columns<const N: usize>(planes: &[[f32; 4]; N]) -> [[f32; N]; 4] {
+    std::array::from_fn(|k| std::array::from_fn(|i| planes[i][k]))
+}
+
 simd_dispatch! {
     /// Positions (ascending, into `ix`, or into `points` for `None`; indices
     /// already checked) of the points whose f32 depth inside the polygon of
@@ -495,35 +520,48 @@ simd_dispatch! {
     /// time is gathered (through `ix`) into coordinate columns on the stack,
     /// then tested with the planes unrolled, so the test vectorises; the
     /// columns stay in L1 and no cloud-sized buffer is allocated and zeroed.
+    ///
+    /// First, every point is tested against the four planes of `inner`, a
+    /// quadrilateral inside the polygon: a point deeper than that inside it
+    /// is as deep inside the polygon, and most points are. Only the others
+    /// (copied, in order, into a block of their own) take the test of all
+    /// the polygon's edges.
     fn polygon_band(
         points: &[Point3],
         ix: Option<&[u32]>,
         planes: &[[f32; 4]; BAND_EDGES],
+        inner: &[[f32; 4]; 4],
         slope: f32,
         floor: f32,
     ) -> Vec<u32> {
         const BLOCK: usize = COLUMN_BLOCK;
         let n = ix.map_or(points.len(), <[u32]>::len);
-        // Coefficient k of every edge.
-        let edges: [[f32; BAND_EDGES]; 4] =
-            std::array::from_fn(|k| std::array::from_fn(|i| planes[i][k]));
-        // A function, not a closure: at 16 edges LLVM stopped inlining the
-        // closure into the SIMD build, and the test ran scalar.
-        #[inline(always)]
-        fn outside(p: [f32; 3], e: &[[f32; BAND_EDGES]; 4], slope: f32, floor: f32) -> bool {
-            let [x, y, z] = p;
-            let mut depth = f32::INFINITY;
-            let [ax, ay, az, b] = e;
-            for (((&ax, &ay), &az), &b) in ax.iter().zip(ay).zip(az).zip(b) {
-                // Fused: three FMAs an edge in the SIMD builds (exact
-                // products, so the error bound below only loosens).
-                let d = ax.mul_add(x, ay.mul_add(y, az.mul_add(z, b)));
-                depth = if d < depth { d } else { depth };
-            }
-            depth <= slope * (x.abs() + y.abs() + z.abs()) + floor
-        }
+        let (edges, inner) = (edge_columns(planes), edge_columns(inner));
         let mut keep = Vec::with_capacity(n / 8 + 8);
         let mut columns = ColumnBlock::new();
+        // The points outside the quadrilateral, waiting for the full test,
+        // and their positions.
+        let mut pending = ColumnBlock::new();
+        let mut pending_at = [0u32; BLOCK];
+        let mut waiting = 0;
+        // A function, not a closure, for the reason `outside` is one.
+        #[inline(always)]
+        fn full_test(
+            pending: &ColumnBlock,
+            at: &[u32],
+            (edges, slope, floor): (&[[f32; BAND_EDGES]; 4], f32, f32),
+            keep: &mut Vec<u32>,
+        ) {
+            let ColumnBlock { xs, ys, zs } = pending;
+            // All lanes: a fixed count vectorises best.
+            let mut flags = [false; BLOCK];
+            for (((f, &x), &y), &z) in flags.iter_mut().zip(xs).zip(ys).zip(zs) {
+                *f = outside([x, y, z], edges, slope, floor);
+            }
+            let flagged = flags.iter().zip(at).filter(|(&f, _)| f);
+            keep.extend(flagged.map(|(_, &at)| at));
+        }
+        let test = (&edges, slope, floor);
         for start in (0..n).step_by(BLOCK) {
             let block = start..(start + BLOCK).min(n);
             let len = block.len();
@@ -534,16 +572,59 @@ simd_dispatch! {
                 None => columns.load(&points[block], [0.0; 3]),
             }
             let ColumnBlock { xs, ys, zs } = &columns;
-            // All lanes: a fixed count vectorises best.
             let mut flags = [false; BLOCK];
             for (((f, &x), &y), &z) in flags.iter_mut().zip(xs).zip(ys).zip(zs) {
-                *f = outside([x, y, z], &edges, slope, floor);
+                *f = outside([x, y, z], &inner, slope, floor);
             }
             flags[len..].fill(false);
-            crate::simd::push_flagged(&mut keep, start as u32, &flags);
+            // The set bits walked in the body (in a closure, LLVM kept the
+            // full test out of the SIMD build).
+            let mut mask = crate::simd::bit_mask(flags.iter().copied());
+            while mask != 0 {
+                let (b, w) = (mask.trailing_zeros() as usize % BLOCK, waiting % BLOCK);
+                mask &= mask - 1;
+                [pending.xs[w], pending.ys[w], pending.zs[w]] = [xs[b], ys[b], zs[b]];
+                pending_at[w] = (start + b) as u32;
+                waiting += 1;
+                if waiting == BLOCK {
+                    full_test(&pending, &pending_at, test, &mut keep);
+                    waiting = 0;
+                }
+            }
+        }
+        let waiting = waiting.min(BLOCK);
+        if waiting > 0 {
+            full_test(&pending, &pending_at[..waiting], test, &mut keep);
         }
         keep
     }
+}
+
+/// The quadrilateral of largest area on four of the vertices of a convex
+/// polygon (counter-clockwise, so is the result), or the polygon itself
+/// when it has no more than four ([`inward_lines`] pads a triangle's edges
+/// to four). Inside the polygon. O(m^4) for m vertices: 1820
+/// quadrilaterals of a 16-gon, a few microseconds.
+fn largest_inner_quad(polygon: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let m = polygon.len();
+    if m <= 4 {
+        return polygon.to_vec();
+    }
+    let mut best = (f64::NEG_INFINITY, [0; 4]);
+    for a in 0..m {
+        for b in a + 1..m {
+            for c in b + 1..m {
+                for d in c + 1..m {
+                    let quad = [a, b, c, d].map(|i| polygon[i]);
+                    let area = polygon_area(&quad);
+                    if area > best.0 {
+                        best = (area, [a, b, c, d]);
+                    }
+                }
+            }
+        }
+    }
+    best.1.map(|i| polygon[i]).to_vec()
 }
 
 /// The points of `points[idx]` (input indices) that may be vertices of its
@@ -567,7 +648,9 @@ fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Opti
         sample,
         band_extremes(sample, &spaced_directions()).into_iter(),
     )?;
-    let (planes, largest_offset) = edge_planes(frame, &inward_lines(&polygon));
+    let (planes, outer_offset) = edge_planes(frame, &inward_lines(&polygon));
+    let (inner, inner_offset) = edge_planes(frame, &inward_lines(&largest_inner_quad(&polygon)));
+    let largest_offset = outer_offset.max(inner_offset);
     // f32 error of a depth: the rounding of the coefficients and of at most
     // four operations (three with fused multiply-adds), each 2^-24 of
     // |a . p| + |b| <= |p|_1 + |b| (|a| = 1); 16 ulps leave a wide margin.
@@ -579,7 +662,7 @@ fn prefilter(frame: &PlaneFrame, points: &[Point3], idx: Option<&[u32]>) -> Opti
     if !floor.is_finite() || floor >= 1e-3 {
         return None; // coordinates hundreds of metres out: f64 only
     }
-    let band = polygon_band(points, idx, &planes, ulps, floor as f32);
+    let band = polygon_band(points, idx, &planes, &inner, ulps, floor as f32);
     Some(band.into_iter().map(|k| index_of(k as usize)).collect())
 }
 
@@ -717,6 +800,28 @@ mod tests {
     /// The f32 prefilter changes nothing: the same polygon, vertices and
     /// indices as the f64 filters alone, on large noisy tilted clouds
     /// (with and without an index list, points near the edges included).
+    #[test]
+    fn inner_quad_is_the_largest_on_the_vertices() {
+        // A regular 16-gon of radius 1: the largest quadrilateral on its
+        // vertices is a square, of area 2.
+        let gon: Vec<[f64; 2]> = (0..16)
+            .map(|k| {
+                let t = k as f64 * std::f64::consts::TAU / 16.0;
+                [t.cos(), t.sin()]
+            })
+            .collect();
+        let quad = largest_inner_quad(&gon);
+        assert_eq!(quad.len(), 4);
+        assert!(quad.iter().all(|q| gon.contains(q)));
+        assert!((polygon_area(&quad) - 2.0).abs() < 1e-12);
+        // Counter-clockwise, as inward_lines needs: positive area.
+        assert!(polygon_area(&quad) > 0.0);
+        // No more than four vertices: the polygon itself.
+        let triangle = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
+        assert_eq!(largest_inner_quad(&triangle), triangle.to_vec());
+        assert_eq!(inward_lines(&triangle).len(), 4);
+    }
+
     #[test]
     fn prefilter_keeps_the_hull() {
         let mut rng = crate::TestRng(21);
