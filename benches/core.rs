@@ -365,6 +365,16 @@ fn bench_own_threads(c: &mut Criterion, frame: &Frame) {
     g.finish();
 }
 
+/// The settings of every group: 20 samples of 2 s after 0.5 s of warm-up,
+/// then what the command line says.
+fn criterion() -> Criterion {
+    Criterion::default()
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .configure_from_args()
+}
+
 fn main() -> Result<(), BoxError> {
     // The wheel's purge delay (see pg-py): freed pages stay for a second.
     // SAFETY: sets a plain integer option (15: `mi_option_purge_delay`).
@@ -372,31 +382,19 @@ fn main() -> Result<(), BoxError> {
     let frame = render(848, 480, 0)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     pool.install(|| {
-        let mut c = Criterion::default()
-            .sample_size(20)
-            .warm_up_time(Duration::from_millis(500))
-            .measurement_time(Duration::from_secs(2))
-            .configure_from_args();
+        let mut c = criterion();
         bench_all(&mut c, &frame)?;
         c.final_summary();
         Ok::<(), BoxError>(())
     })?;
     let two = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
     two.install(|| {
-        let mut c = Criterion::default()
-            .sample_size(20)
-            .warm_up_time(Duration::from_millis(500))
-            .measurement_time(Duration::from_secs(2))
-            .configure_from_args();
+        let mut c = criterion();
         bench_two_threads(&mut c, &frame);
         c.final_summary();
     });
     // Outside any pool, as the Python bindings call it.
-    let mut c = Criterion::default()
-        .sample_size(20)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(2))
-        .configure_from_args();
+    let mut c = criterion();
     bench_own_threads(&mut c, &frame);
     c.final_summary();
     Ok(())

@@ -535,6 +535,8 @@ simd_dispatch! {
         floor: f32,
     ) -> Vec<u32> {
         const BLOCK: usize = COLUMN_BLOCK;
+        // A block's flags make one u64 mask.
+        const _: () = assert!(BLOCK == 64);
         let n = ix.map_or(points.len(), <[u32]>::len);
         let (edges, inner) = (edge_columns(planes), edge_columns(inner));
         let mut keep = Vec::with_capacity(n / 8 + 8);

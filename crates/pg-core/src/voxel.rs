@@ -1094,11 +1094,12 @@ simd_dispatch! {
 
 /// The voxel pass of [`depth_voxels`] with `K` keys: over all rows at once,
 /// or ([`band_count`]) over bands of rows on the pool's threads or on
-/// threads of its own ([`Bands`]), merged in row order ([`Voxels::absorb`]). Either way the same
-/// voxels in the same order with the same bits: the sums are exact (module
-/// doc), so a voxel's sum does not depend on which band added which of its
-/// points, and the voxels first touched in band `b` come after all those of
-/// the bands above it, as in one pass over the rows.
+/// threads of its own ([`Bands`]), merged in row order
+/// ([`Voxels::absorb`]). Either way the same voxels in the same order with
+/// the same bits: the sums are exact (module doc), so a voxel's sum does
+/// not depend on which band added which of its points, and the voxels
+/// first touched in band `b` come after all those of the bands above it,
+/// as in one pass over the rows.
 fn depth_pass<K: Key>(
     scan: &RowScan<'_>,
     grid: Grid,
