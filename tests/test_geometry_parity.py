@@ -171,7 +171,7 @@ def test_voxel_down_sample_random_cloud_matches_open3d(rng):
 
 
 @pytest.mark.parametrize("voxel", [0.004, 0.0137])
-@pytest.mark.parametrize(("stride", "border_px"), [(1, 0), (2, 5)])
+@pytest.mark.parametrize(("stride", "border_px"), [(1, 0), (1, 5), (2, 5)])
 def test_depth_to_voxels_matches_open3d(small_frame, voxel, stride, border_px):
     cam = small_frame.camera
     depth = small_frame.depth.copy()

@@ -225,7 +225,9 @@ impl<'a> RowScan<'a> {
                 "ray slopes (u - cx) / fx overflow f32: focal length too small",
             ));
         }
-        let contiguous = stride == 1 && cols.first() == Some(&0) && cols.len() == w;
+        // Stride 1 keeps consecutive columns (the border band is cut off
+        // each end), so a row's kept depths are one slice of the image.
+        let contiguous = stride == 1;
         Ok(Self {
             depth,
             width: w,
@@ -270,15 +272,23 @@ impl<'a> RowScan<'a> {
         v * self.width
     }
 
+    /// The kept pixels of image row `v` of `d` (the image), when the kept
+    /// columns are consecutive (`contiguous`).
+    #[inline(always)]
+    fn row_slice<'d, T>(&self, d: &'d [T], v: usize) -> &'d [T] {
+        let start = v * self.width + self.cols.first().copied().unwrap_or(0);
+        &d[start..start + self.cols.len()]
+    }
+
     /// The depths (metres) of the kept columns of image row `v`, in a loop
     /// that vectorises (Open3D's f32 division by the scale).
     #[inline(always)]
     pub fn fill_z(&self, v: usize, z_row: &mut [f32]) {
-        let (row, w) = (v * self.width, self.width);
+        let row = v * self.width;
         let scale = self.scale;
         match self.depth {
             DepthImage::U16(d) if self.contiguous => {
-                for (z, &raw) in z_row.iter_mut().zip(&d[row..row + w]) {
+                for (z, &raw) in z_row.iter_mut().zip(self.row_slice(d, v)) {
                     *z = f32::from(raw) / scale;
                 }
             }
@@ -287,7 +297,7 @@ impl<'a> RowScan<'a> {
                     *z = f32::from(d[row + u]) / scale;
                 }
             }
-            DepthImage::F32(d) if self.contiguous => z_row.copy_from_slice(&d[row..row + w]),
+            DepthImage::F32(d) if self.contiguous => z_row.copy_from_slice(self.row_slice(d, v)),
             DepthImage::F32(d) => {
                 for (z, &u) in z_row.iter_mut().zip(&self.cols) {
                     *z = d[row + u];
@@ -345,7 +355,7 @@ fn depth_extremes<D: Copy, T: Copy + Ord>(
     for r in 0..nrows {
         let start = scan.row_start(scan.rows[r]);
         let row = if scan.contiguous {
-            &d[start..start + scan.width]
+            scan.row_slice(d, scan.rows[r])
         } else {
             buf.clear();
             buf.extend(scan.cols.iter().map(|&u| d[start + u]));
@@ -596,6 +606,13 @@ mod tests {
                 depth_scale: 997.0,
                 ..Default::default()
             },
+            // Stride 1 with a border: each row's kept depths are one slice
+            // of the image that starts past the row's first pixel.
+            DepthOptions {
+                border_px: 4,
+                max_depth_m: 1.5,
+                ..Default::default()
+            },
             DepthOptions {
                 min_depth_m: 10.0,
                 max_depth_m: 11.0,
@@ -638,6 +655,39 @@ mod tests {
         assert!((p[0] - 2.0 * (2.0 - 1.0) / 100.0).abs() < 1e-7);
         assert!((p[1] - 2.0 * (0.0 - 0.5) / 100.0).abs() < 1e-7);
         assert_eq!(p[2], 2.0);
+    }
+
+    #[test]
+    fn border_keeps_the_interior_points_as_they_are() {
+        // A border band only drops pixels: the interior's points are those
+        // of the whole image, bit for bit, for u16 and f32 depth.
+        let (w, h) = (37u32, 23u32);
+        let raw: Vec<u16> = (0..w * h).map(|i| ((i * 7919) % 1500) as u16).collect();
+        let metres: Vec<f32> = raw.iter().map(|&r| f32::from(r) * 1e-3).collect();
+        let i = intr(w, h);
+        for img in [DepthImage::U16(&raw), DepthImage::F32(&metres)] {
+            let all = depth_to_points(img, &i, &DepthOptions::default()).unwrap();
+            for border in [1u32, 4, 11] {
+                let opts = DepthOptions {
+                    border_px: border,
+                    ..Default::default()
+                };
+                let got = depth_to_points(img, &i, &opts).unwrap();
+                let b = border as usize;
+                let inside = |p: u32| {
+                    let (u, v) = (p as usize % w as usize, p as usize / w as usize);
+                    u >= b && u + b < w as usize && v >= b && v + b < h as usize
+                };
+                let (pixels, points): (Vec<u32>, Vec<Point3>) = (all.pixels.iter())
+                    .zip(&all.points)
+                    .filter(|(&p, _)| inside(p))
+                    .map(|(&p, &q)| (p, q))
+                    .unzip();
+                assert!(!pixels.is_empty());
+                assert_eq!(got.pixels, pixels, "border {border}");
+                assert_eq!(got.points, points, "border {border}");
+            }
+        }
     }
 
     #[test]

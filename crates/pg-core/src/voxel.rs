@@ -1518,6 +1518,10 @@ mod tests {
                 stride: 2,
                 ..Default::default()
             },
+            DepthOptions {
+                border_px: 4,
+                ..Default::default()
+            },
         ] {
             for image in [
                 DepthImage::U16(&depth),
