@@ -49,6 +49,54 @@ impl ColumnBlock {
     /// each in range), padding a short block with copies of `pad`.
     #[inline(always)]
     pub(crate) fn gather(&mut self, points: &[Point3], ix: &[u32], pad: Point3) {
+        #[cfg(target_arch = "x86_64")]
+        if let Ok(ix) = <&[u32; COLUMN_BLOCK]>::try_from(ix) {
+            // A wide load reads a point and the first coordinate of the next:
+            // every index but the last point's may take one (a reduction
+            // that vectorises decides).
+            let below_last = points.len().saturating_sub(1) as u32;
+            if ix.iter().fold(0, |m, &i| m.max(i)) < below_last {
+                // SAFETY: every `i` of `ix` is below `points.len() - 1`.
+                unsafe { self.gather_wide(points, ix) };
+                return;
+            }
+        }
+        self.gather_scalar(points, ix, pad);
+    }
+
+    /// A full block gathered four points at a time: one 16-byte load per
+    /// point (its x, y, z and the next point's x) and a 4 x 4 transpose,
+    /// instead of three loads and three stores per point.
+    ///
+    /// # Safety
+    /// Every index of `ix` must be below `points.len() - 1`.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn gather_wide(&mut self, points: &[Point3], ix: &[u32; COLUMN_BLOCK]) {
+        use std::arch::x86_64::*;
+        let base = points.as_ptr().cast::<f32>();
+        for q in 0..COLUMN_BLOCK / 4 {
+            // SAFETY: point `i < len - 1` starts 12 i bytes in, and its 16
+            // bytes end at 12 i + 16 <= 12 len - 8, inside the slice; the
+            // column stores write floats 4 q .. 4 q + 4 <= COLUMN_BLOCK; SSE
+            // is part of the x86-64 baseline.
+            unsafe {
+                let load = |k: usize| _mm_loadu_ps(base.add(3 * ix[4 * q + k] as usize));
+                let (p0, p1, p2, p3) = (load(0), load(1), load(2), load(3));
+                let lo01 = _mm_unpacklo_ps(p0, p1); // x0 x1 y0 y1
+                let lo23 = _mm_unpacklo_ps(p2, p3); // x2 x3 y2 y3
+                let hi01 = _mm_unpackhi_ps(p0, p1); // z0 z1 . .
+                let hi23 = _mm_unpackhi_ps(p2, p3); // z2 z3 . .
+                _mm_storeu_ps(self.xs.as_mut_ptr().add(4 * q), _mm_movelh_ps(lo01, lo23));
+                _mm_storeu_ps(self.ys.as_mut_ptr().add(4 * q), _mm_movehl_ps(lo23, lo01));
+                _mm_storeu_ps(self.zs.as_mut_ptr().add(4 * q), _mm_movelh_ps(hi01, hi23));
+            }
+        }
+    }
+
+    /// [`Self::gather`] a point at a time.
+    #[inline(always)]
+    fn gather_scalar(&mut self, points: &[Point3], ix: &[u32], pad: Point3) {
         let cols = self.xs.iter_mut().zip(&mut self.ys).zip(&mut self.zs);
         for (((x, y), z), &i) in cols.zip(ix) {
             [*x, *y, *z] = points[i as usize];
@@ -317,6 +365,47 @@ pub(crate) const MAX_CELL: i64 = (1 << 20) - 2;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gather_is_the_points_in_list_order() {
+        // Full blocks (the wide loads), with and without the last point (the
+        // one a wide load must not take), a short block, and clouds of one
+        // and two points.
+        let mut rng = crate::TestRng(5);
+        for n in [1usize, 2, 65, 300] {
+            let points: Vec<Point3> = (0..n)
+                .map(|_| [rng.f32() - 0.5, rng.f32(), rng.f32() * 3.0])
+                .collect();
+            let mut lists: Vec<Vec<u32>> = vec![
+                (0..COLUMN_BLOCK)
+                    .map(|_| (rng.next_u64() % n as u64) as u32)
+                    .collect(),
+                (0..COLUMN_BLOCK as u32)
+                    .map(|k| (n as u32 - 1).saturating_sub(k))
+                    .collect(),
+                vec![(n - 1) as u32; 7],
+            ];
+            if n >= 2 {
+                // Every index below the last point's: the wide path.
+                lists.push(
+                    (0..COLUMN_BLOCK)
+                        .map(|k| ((k * 37) % (n - 1)) as u32)
+                        .collect(),
+                );
+            }
+            for ix in &lists {
+                let mut block = ColumnBlock::new();
+                block.gather(&points, ix, [9.0, 8.0, 7.0]);
+                for (k, &i) in ix.iter().enumerate() {
+                    let got = [block.xs[k], block.ys[k], block.zs[k]];
+                    assert_eq!(got, points[i as usize], "n {n}, lane {k}");
+                }
+                for k in ix.len()..COLUMN_BLOCK {
+                    assert_eq!([block.xs[k], block.ys[k], block.zs[k]], [9.0, 8.0, 7.0]);
+                }
+            }
+        }
+    }
 
     #[test]
     fn floor_matches_std() {
