@@ -307,12 +307,14 @@ impl<'a> RowScan<'a> {
     }
 }
 
-/// Exact bounds of the points a [`RowScan`] makes, and their count.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Exact bounds of the points a [`RowScan`] makes, and their count, in all
+/// and per kept row (what splitting the rows into bands of equal work needs).
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct ScanBounds {
     pub lo: Point3,
     pub hi: Point3,
     pub kept: usize,
+    pub row_kept: Vec<u32>,
 }
 
 /// Per column and per row, the smallest and largest kept depth (raw
@@ -324,6 +326,7 @@ struct DepthExtremes<T> {
     row_lo: Vec<T>,
     row_hi: Vec<T>,
     kept: usize,
+    row_kept: Vec<u32>,
 }
 
 /// Pixels counted per u16 count in [`depth_extremes`], so the count
@@ -350,6 +353,7 @@ fn depth_extremes<D: Copy, T: Copy + Ord>(
         row_lo: vec![none_lo; nrows],
         row_hi: vec![none_hi; nrows],
         kept: 0,
+        row_kept: vec![0; nrows],
     };
     let mut buf = Vec::new();
     for r in 0..nrows {
@@ -382,6 +386,7 @@ fn depth_extremes<D: Copy, T: Copy + Ord>(
         }
         ex.row_lo[r] = lo;
         ex.row_hi[r] = hi;
+        ex.row_kept[r] = kept;
         ex.kept += kept as usize;
     }
     ex
@@ -453,18 +458,18 @@ impl RowScan<'_> {
         match self.depth {
             DepthImage::U16(d) => {
                 let ex = u16_extremes(self, d);
-                self.bounds_from(&ex, |r| self.z_of_raw(r))
+                self.bounds_from(ex, |r| self.z_of_raw(r))
             }
             DepthImage::F32(d) => {
                 let ex = f32_extremes(self, d);
-                self.bounds_from(&ex, f32::from_bits)
+                self.bounds_from(ex, f32::from_bits)
             }
         }
     }
 
     fn bounds_from<T: Copy>(
         &self,
-        ex: &DepthExtremes<T>,
+        ex: DepthExtremes<T>,
         z_of: impl Fn(T) -> f32,
     ) -> Option<ScanBounds> {
         if ex.kept == 0 {
@@ -493,6 +498,7 @@ impl RowScan<'_> {
             lo,
             hi,
             kept: ex.kept,
+            row_kept: ex.row_kept,
         })
     }
 }
@@ -635,10 +641,19 @@ mod tests {
                         hi[k] = hi[k].max(p[k]);
                     }
                 }
+                // Per kept row, its points (pixel indices -> image rows).
+                let scan = RowScan::new(img, &i, o).unwrap();
+                let row_kept: Vec<u32> = (scan.rows.iter())
+                    .map(|&v| {
+                        let row = v as u32 * w..(v as u32 + 1) * w;
+                        cloud.pixels.iter().filter(|p| row.contains(p)).count() as u32
+                    })
+                    .collect();
                 let want = ScanBounds {
                     lo,
                     hi,
                     kept: cloud.points.len(),
+                    row_kept,
                 };
                 assert_eq!(got, Some(want), "{o:?}");
             }

@@ -983,8 +983,11 @@ pub fn depth_to_voxels_in(
 
 /// The grid of a depth image's points and how many pixels have one, or
 /// `None` for an image without a point.
-fn depth_grid(scan: &RowScan<'_>, voxel: f64) -> Result<Option<(Grid, usize)>> {
-    let Some(ScanBounds { lo, hi, kept }) = scan.point_bounds() else {
+fn depth_grid(scan: &RowScan<'_>, voxel: f64) -> Result<Option<(Grid, Vec<u32>)>> {
+    let Some(ScanBounds {
+        lo, hi, row_kept, ..
+    }) = scan.point_bounds()
+    else {
         return Ok(None);
     };
     if lo.iter().chain(&hi).any(|b| !b.is_finite()) {
@@ -995,7 +998,7 @@ fn depth_grid(scan: &RowScan<'_>, voxel: f64) -> Result<Option<(Grid, usize)>> {
             "back-projects to non-finite points (depth too large for the ray slopes)",
         ));
     }
-    Ok(Some((grid_for(lo, hi, voxel)?, kept)))
+    Ok(Some((grid_for(lo, hi, voxel)?, row_kept)))
 }
 
 fn depth_voxels(
@@ -1005,7 +1008,7 @@ fn depth_voxels(
     pixel_map: bool,
     bands: Bands,
 ) -> Result<DepthVoxels> {
-    let Some((grid, seen)) = depth_grid(scan, voxel)? else {
+    let Some((grid, row_kept)) = depth_grid(scan, voxel)? else {
         return Ok(DepthVoxels {
             points: Vec::new(),
             voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
@@ -1015,7 +1018,7 @@ fn depth_voxels(
         depth_pass::<u32>(
             scan,
             grid,
-            seen,
+            &row_kept,
             pixel_count,
             pixel_map,
             bands,
@@ -1025,7 +1028,7 @@ fn depth_voxels(
         depth_pass::<u64>(
             scan,
             grid,
-            seen,
+            &row_kept,
             pixel_count,
             pixel_map,
             bands,
@@ -1055,6 +1058,40 @@ fn band_count(rows: usize, cols: usize, bands: Bands) -> usize {
         return 1;
     }
     threads.min(rows / MIN_BAND_ROWS).max(1)
+}
+
+/// Where each of `bands` bands of rows starts (the first at 0), so that
+/// the bands take about equal work: a row costs `2 cols + 3 kept` (kept:
+/// its pixels with a point), as measured on the bench frame (a row
+/// without a point still costs 0.4 of a full one: every pixel goes through
+/// the key loops; the rest is per point and per run). Equal row counts gave
+/// a frame whose top rows lie past the depth range (a wall behind the
+/// table) one band of little work and one of nearly all of it. Every band
+/// keeps at least [`MIN_BAND_ROWS`] rows (`bands <= rows / MIN_BAND_ROWS`,
+/// [`band_count`]) when the rows allow it. O(rows).
+fn band_starts(row_kept: &[u32], cols: usize, bands: usize) -> Vec<usize> {
+    let rows = row_kept.len();
+    let bands = bands.clamp(1, rows.max(1));
+    let weight = |k: u32| 2 * cols as u64 + 3 * u64::from(k);
+    let total: u64 = row_kept.iter().map(|&k| weight(k)).sum();
+    let min_rows = MIN_BAND_ROWS.min(rows / bands);
+    let mut starts = Vec::with_capacity(bands);
+    starts.push(0);
+    let (mut row, mut done) = (0usize, 0u64);
+    for b in 1..bands {
+        // The first row past b / bands of the work, kept far enough from
+        // the band before and from the end for every band to get its rows.
+        let target = total * b as u64 / bands as u64;
+        while row < rows && done + weight(row_kept[row]) <= target {
+            done += weight(row_kept[row]);
+            row += 1;
+        }
+        let lo = starts[b - 1] + min_rows;
+        let hi = rows - (bands - b) * min_rows;
+        let start = row.clamp(lo, hi.max(lo));
+        starts.push(start);
+    }
+    starts
 }
 
 /// A band's share of the per-pixel voxel map: the slice of the pixels from
@@ -1103,7 +1140,7 @@ simd_dispatch! {
 fn depth_pass<K: Key>(
     scan: &RowScan<'_>,
     grid: Grid,
-    seen: usize,
+    row_kept: &[u32],
     pixel_count: usize,
     pixel_map: bool,
     spread: Bands,
@@ -1112,12 +1149,15 @@ fn depth_pass<K: Key>(
     use rayon::prelude::*;
     let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
     let (rows, y_of_v) = (&scan.rows[..], &scan.y_of_v[..]);
+    let kept_in = |rows: std::ops::Range<usize>| -> usize {
+        row_kept[rows].iter().map(|&k| k as usize).sum()
+    };
     let bands = band_count(rows.len(), scan.cols.len(), spread);
     if bands <= 1 {
         let voxels = pass(
             scan,
             grid,
-            seen,
+            kept_in(0..rows.len()),
             rows,
             y_of_v,
             map.as_deref_mut().map(|m| (m, 0)),
@@ -1127,15 +1167,22 @@ fn depth_pass<K: Key>(
             voxel_of_pixel: map,
         };
     }
-    let per_band = rows.len().div_ceil(bands);
-    let row_bands: Vec<(&[usize], &[f32])> =
-        rows.chunks(per_band).zip(y_of_v.chunks(per_band)).collect();
+    let starts = band_starts(row_kept, scan.cols.len(), bands);
+    let ends = starts.iter().skip(1).copied().chain([rows.len()]);
+    let ranges: Vec<std::ops::Range<usize>> = starts.iter().zip(ends).map(|(&a, b)| a..b).collect();
+    let row_bands: Vec<(&[usize], &[f32], usize)> = (ranges.iter())
+        .map(|r| (&rows[r.clone()], &y_of_v[r.clone()], kept_in(r.clone())))
+        .collect();
     // The map split where each band's first row starts (band 0 from pixel 0).
     let mut parts: Vec<MapPart<'_>> = Vec::with_capacity(row_bands.len());
     if let Some(map) = map.as_deref_mut() {
         let mut rest = map;
         let mut at = 0;
-        for next in row_bands.iter().skip(1).map(|(r, _)| scan.row_start(r[0])) {
+        for next in row_bands
+            .iter()
+            .skip(1)
+            .map(|(r, _, _)| scan.row_start(r[0]))
+        {
             let (part, tail) = rest.split_at_mut(next - at);
             parts.push(Some((part, at)));
             (rest, at) = (tail, next);
@@ -1144,7 +1191,7 @@ fn depth_pass<K: Key>(
     } else {
         parts.resize_with(row_bands.len(), || None);
     }
-    let run_band = |&(rows, y_of_v): &(&[usize], &[f32]), part: &mut MapPart<'_>| {
+    let run_band = |&(rows, y_of_v, seen): &(&[usize], &[f32], usize), part: &mut MapPart<'_>| {
         let part = part.as_mut().map(|(m, at)| (&mut **m, *at));
         pass(scan, grid, seen, rows, y_of_v, part)
     };
@@ -1566,10 +1613,14 @@ mod tests {
             stride: 2,
             ..Default::default()
         };
+        // The top 150 rows without a point: the bands are not equal rows.
+        let mut skewed = depth.clone();
+        skewed[..150 * w as usize].fill(0);
         for (image, opts) in [
             (DepthImage::U16(&depth), DepthOptions::default()),
             (DepthImage::F32(&metres), DepthOptions::default()),
             (DepthImage::U16(&depth), strided),
+            (DepthImage::U16(&skewed), DepthOptions::default()),
         ] {
             for voxel in [0.004, 0.05, 0.5, 0.0005] {
                 let serial = depth_to_voxels(image, &intr, &opts, voxel, true).unwrap();
@@ -1606,12 +1657,54 @@ mod tests {
 
     /// A band's tables are sized for its rows, not for the whole image.
     #[test]
+    fn bands_split_the_work_not_the_rows() {
+        let cols = 800;
+        let work = |rows: &[u32], r: std::ops::Range<usize>| -> u64 {
+            rows[r]
+                .iter()
+                .map(|&k| 2 * cols as u64 + 3 * u64::from(k))
+                .sum()
+        };
+        let check = |row_kept: &[u32], bands: usize| -> Vec<usize> {
+            let starts = band_starts(row_kept, cols, bands);
+            assert_eq!(starts.len(), bands);
+            assert_eq!(starts[0], 0);
+            let ends: Vec<usize> = starts
+                .iter()
+                .skip(1)
+                .copied()
+                .chain([row_kept.len()])
+                .collect();
+            for (&a, &b) in starts.iter().zip(&ends) {
+                assert!(b >= a + MIN_BAND_ROWS, "band {a}..{b} of {starts:?}");
+            }
+            starts
+        };
+        // Every row alike: equal rows.
+        assert_eq!(check(&[800; 480], 2), vec![0, 240]);
+        assert_eq!(check(&[800; 480], 4), vec![0, 120, 240, 360]);
+        // The top three quarters past the depth range: the first band
+        // reaches far into the full rows, and the work splits evenly.
+        let skewed: Vec<u32> = (0..480).map(|r| if r < 360 { 0 } else { 800 }).collect();
+        let starts = check(&skewed, 2);
+        let (a, b) = (work(&skewed, 0..starts[1]), work(&skewed, starts[1]..480));
+        assert!(
+            starts[1] > 300 && a.abs_diff(b) <= 2 * work(&skewed, 0..1),
+            "{starts:?}: {a} / {b}"
+        );
+        // All the work in a few rows: every band still gets its rows.
+        let spike: Vec<u32> = (0..128).map(|r| if r < 4 { 800 } else { 0 }).collect();
+        check(&spike, 4);
+    }
+
+    #[test]
     fn band_tables_are_sized_for_the_band() {
         let (w, h) = (1400, 200);
         let depth = depth_image(w, h);
         let intr = Intrinsics::new(w, h, 600.0, 610.0, 700.3, 99.1).unwrap();
         let scan = RowScan::new(DepthImage::U16(&depth), &intr, &DepthOptions::default()).unwrap();
-        let (grid, seen) = depth_grid(&scan, 0.004).unwrap().unwrap();
+        let (grid, row_kept) = depth_grid(&scan, 0.004).unwrap().unwrap();
+        let seen: usize = row_kept.iter().map(|&k| k as usize).sum();
         let whole = band_pass::<u32>(&scan, grid, seen, &scan.rows, &scan.y_of_v, None);
         let rows = MIN_BAND_ROWS;
         let band = band_pass::<u32>(
