@@ -866,6 +866,49 @@ def test_a_conversion_that_cannot_be_allocated_raises_memory_error():
         assert f"`{name}`" in line and "bytes" in line, line
 
 
+HUGE_FRAME = textwrap.dedent(
+    """
+    import resource
+    import numpy as np
+    from pointgrasp import _core
+    # A 12000 x 12000 frame: 288 MB of depth, 2.3 GB of points and pixel
+    # indices, 1.3 GB of voxel tables; the limit leaves 1 GB above what the
+    # process holds once the frame exists.
+    h, w = 12000, 12000
+    depth = np.full((h, w), 700, np.uint16)
+    with open("/proc/self/status") as status:
+        held = next(int(l.split()[1]) for l in status if l.startswith("VmSize:")) << 10
+    resource.setrlimit(resource.RLIMIT_AS, (held + (1 << 30), resource.RLIM_INFINITY))
+    intr = (500.0, 500.0, w / 2, h / 2)
+    calls = {
+        "depth_to_points": lambda: _core.depth_to_points(depth, *intr),
+        "depth_to_voxels": lambda: _core.depth_to_voxels(depth, *intr, 0.004, pixel_map=True),
+    }
+    for name, call in calls.items():
+        try:
+            call()
+            print(name, "returned")
+        except MemoryError as e:
+            print(name, "MemoryError", e)
+    print("survived")
+    """
+)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="caps memory by RLIMIT_AS")
+def test_a_frame_too_large_for_memory_raises_memory_error():
+    # The core's cloud and voxel tables were reserved infallibly: an abort.
+    run = subprocess.run(
+        [sys.executable, "-c", HUGE_FRAME], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = run.stdout.splitlines()
+    assert lines[-1] == "survived", run.stdout
+    for name, line in zip(["depth_to_points", "depth_to_voxels"], lines):
+        assert line.startswith(f"{name} MemoryError"), line
+        assert "cannot allocate" in line and "bytes" in line, line
+
+
 def _mesh():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
     return v, np.array([[0, 1, 2], [1, 3, 2]])

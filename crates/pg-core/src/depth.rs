@@ -508,7 +508,8 @@ impl RowScan<'_> {
 /// # Errors
 /// [`PgError::Shape`] if the image length is not `width * height`,
 /// [`PgError::InvalidArgument`] for bad intrinsics or options, or a depth
-/// whose point overflows f32.
+/// whose point overflows f32; [`PgError::OutOfMemory`] when the cloud of
+/// an image that large cannot be allocated.
 pub fn depth_to_points(
     depth: DepthImage<'_>,
     intr: &Intrinsics,
@@ -517,8 +518,8 @@ pub fn depth_to_points(
     let scan = RowScan::new(depth, intr, opts)?;
     let ncols = scan.cols.len();
     let capacity = scan.rows.len() * ncols;
-    let mut points: Vec<Point3> = Vec::with_capacity(capacity);
-    let mut pixels: Vec<u32> = Vec::with_capacity(capacity);
+    let mut points: Vec<Point3> = PgError::try_vec(capacity, "depth_to_points: the points")?;
+    let mut pixels: Vec<u32> = PgError::try_vec(capacity, "depth_to_points: the pixel indices")?;
     let (out_points, out_pixels) = (points.spare_capacity_mut(), pixels.spare_capacity_mut());
     let mut n = 0usize;
     let mut z_row = vec![0f32; ncols];

@@ -35,6 +35,10 @@ pub enum PgError {
     /// it did, returning nothing.
     #[error("{stage}: cancelled")]
     Cancelled { stage: &'static str },
+    /// A buffer sized by the input could not be allocated (an infallible
+    /// allocation would abort the process instead).
+    #[error("cannot allocate {bytes} bytes for {what}")]
+    OutOfMemory { what: &'static str, bytes: usize },
 }
 
 impl PgError {
@@ -63,6 +67,22 @@ impl PgError {
             stage,
             msg: msg.into(),
         }
+    }
+    /// An empty `Vec` with room for `len` elements, or [`PgError::OutOfMemory`]
+    /// naming `what` the buffer holds.
+    pub(crate) fn try_vec<T>(len: usize, what: &'static str) -> Result<Vec<T>> {
+        let mut v = Vec::new();
+        v.try_reserve_exact(len).map_err(|_| Self::OutOfMemory {
+            what,
+            bytes: len.saturating_mul(std::mem::size_of::<T>()),
+        })?;
+        Ok(v)
+    }
+    /// `len` copies of `value`, or [`PgError::OutOfMemory`].
+    pub(crate) fn try_filled<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>> {
+        let mut v = Self::try_vec(len, what)?;
+        v.resize(len, value);
+        Ok(v)
     }
     pub(crate) fn not_found(stage: &'static str, msg: impl Into<String>) -> Self {
         Self::NotFound {

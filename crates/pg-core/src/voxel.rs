@@ -551,15 +551,18 @@ struct Runs {
 }
 
 impl<K: Key> Voxels<K> {
-    /// A pass over at most `max_points` points.
-    fn new(grid: Grid, max_points: usize) -> Self {
-        Self {
+    /// A pass over at most `max_points` points (a capacity hint: the
+    /// tables grow past it). The buffers sized by it are reserved fallibly:
+    /// [`PgError::OutOfMemory`] for an input too large, not an abort.
+    fn new(grid: Grid, max_points: usize) -> Result<Self> {
+        Ok(Self {
             supers: BlockTable::with_capacity(max_points / 64 + 16, grid.shift),
-            blocks: Vec::with_capacity(max_points / 64 + 16),
+            blocks: PgError::try_vec(max_points / 64 + 16, "the voxel pass's blocks")?,
             cache: Box::new([(K::ZERO, 0); SUPER_CACHE]),
             grid,
             sums: {
-                let mut sums = Vec::with_capacity((max_points / 6).max(CHUNK) + 1);
+                let capacity = (max_points / 6).max(CHUNK) + 1;
+                let mut sums = PgError::try_vec(capacity, "the voxel sums")?;
                 sums.push([0.0; 4]);
                 sums
             },
@@ -575,7 +578,7 @@ impl<K: Key> Voxels<K> {
                 misses: [0; CHUNK],
             }),
             lanes: KeyLanes::new(),
-        }
+        })
     }
 
     /// The block of super-cell `super_key` on a cache miss (a free function
@@ -872,38 +875,40 @@ fn grid_for(lo: [f32; 3], hi: [f32; 3], voxel: f64) -> Result<Grid> {
 ///
 /// # Errors
 /// [`PgError::InvalidArgument`] for a non-positive voxel size, a non-finite
-/// point, or a cloud whose extent exceeds a million voxels per axis.
+/// point, or a cloud whose extent exceeds a million voxels per axis;
+/// [`PgError::OutOfMemory`] when the tables sized by the cloud (about 30
+/// bytes a point) cannot be allocated.
 pub fn voxel_down_sample(points: &[Point3], voxel: f64) -> Result<VoxelDown> {
     crate::check_positive(voxel, "voxel")?;
     let Some((lo, hi)) = crate::linalg::bounds(points) else {
         crate::check_finite(points, "points")?;
         return Ok(VoxelDown::default()); // empty
     };
-    Ok(points_voxels(points, grid_for(lo, hi, voxel)?))
+    points_voxels(points, grid_for(lo, hi, voxel)?)
 }
 
 simd_dispatch! {
-    fn points_voxels(points: &[Point3], grid: Grid) -> VoxelDown {
+    fn points_voxels(points: &[Point3], grid: Grid) -> Result<VoxelDown> {
         let (points, voxel_of_input) = if grid.fits_u32() {
-            let (voxels, voxel_of_input) = add_points::<u32>(points, grid);
+            let (voxels, voxel_of_input) = add_points::<u32>(points, grid)?;
             (voxels.finish(), voxel_of_input)
         } else {
-            let (voxels, voxel_of_input) = add_points::<u64>(points, grid);
+            let (voxels, voxel_of_input) = add_points::<u64>(points, grid)?;
             (voxels.finish(), voxel_of_input)
         };
-        VoxelDown {
+        Ok(VoxelDown {
             points,
             voxel_of_input,
-        }
+        })
     }
 }
 
 /// The voxel pass over a cloud, a chunk of coordinate columns at a time,
 /// and each point's slot - 1 (its voxel's index).
 #[inline(always)]
-fn add_points<K: Key>(points: &[Point3], grid: Grid) -> (Voxels<K>, Vec<u32>) {
-    let mut voxels = Voxels::new(grid, points.len());
-    let mut voxel_of_input = vec![0u32; points.len()];
+fn add_points<K: Key>(points: &[Point3], grid: Grid) -> Result<(Voxels<K>, Vec<u32>)> {
+    let mut voxels = Voxels::new(grid, points.len())?;
+    let mut voxel_of_input = PgError::try_filled(points.len(), 0u32, "each point's voxel")?;
     let mut cols = [[0f32; CHUNK]; 3];
     for (chunk, slots) in points.chunks(CHUNK).zip(voxel_of_input.chunks_mut(CHUNK)) {
         for (j, p) in chunk.iter().enumerate() {
@@ -918,7 +923,7 @@ fn add_points<K: Key>(points: &[Point3], grid: Grid) -> (Voxels<K>, Vec<u32>) {
             Some(slots),
         );
     }
-    (voxels, voxel_of_input)
+    Ok((voxels, voxel_of_input))
 }
 
 /// Voxel centroids of a depth image's points and, per pixel, its voxel.
@@ -1009,12 +1014,16 @@ fn depth_voxels(
     bands: Bands,
 ) -> Result<DepthVoxels> {
     let Some((grid, row_kept)) = depth_grid(scan, voxel)? else {
+        let map = match pixel_map {
+            true => Some(PgError::try_filled(pixel_count, -1, "the pixel map")?),
+            false => None,
+        };
         return Ok(DepthVoxels {
             points: Vec::new(),
-            voxel_of_pixel: pixel_map.then(|| vec![-1; pixel_count]),
+            voxel_of_pixel: map,
         });
     };
-    Ok(if grid.fits_u32() {
+    if grid.fits_u32() {
         depth_pass::<u32>(
             scan,
             grid,
@@ -1034,7 +1043,7 @@ fn depth_voxels(
             bands,
             band_pass_u64,
         )
-    })
+    }
 }
 
 /// Kept pixels below which the voxel pass of a depth image stays on one
@@ -1101,7 +1110,8 @@ type MapPart<'m> = Option<(&'m mut [i32], usize)>;
 /// The voxel pass over one band of rows (`rows`, with their `y_of_v`; `seen`
 /// kept pixels in the image), as compiled by [`simd_dispatch!`] for `u32` or
 /// `u64` keys.
-type BandPass<K> = fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Voxels<K>;
+type BandPass<K> =
+    fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Result<Voxels<K>>;
 
 simd_dispatch! {
     fn band_pass_u32(
@@ -1111,7 +1121,7 @@ simd_dispatch! {
         rows: &[usize],
         y_of_v: &[f32],
         map: MapPart<'_>,
-    ) -> Voxels<u32> {
+    ) -> Result<Voxels<u32>> {
         band_pass::<u32>(scan, grid, seen, rows, y_of_v, map)
     }
 }
@@ -1124,7 +1134,7 @@ simd_dispatch! {
         rows: &[usize],
         y_of_v: &[f32],
         map: MapPart<'_>,
-    ) -> Voxels<u64> {
+    ) -> Result<Voxels<u64>> {
         band_pass::<u64>(scan, grid, seen, rows, y_of_v, map)
     }
 }
@@ -1145,9 +1155,12 @@ fn depth_pass<K: Key>(
     pixel_map: bool,
     spread: Bands,
     pass: BandPass<K>,
-) -> DepthVoxels {
+) -> Result<DepthVoxels> {
     use rayon::prelude::*;
-    let mut map = pixel_map.then(|| vec![-1i32; pixel_count]);
+    let mut map = match pixel_map {
+        true => Some(PgError::try_filled(pixel_count, -1i32, "the pixel map")?),
+        false => None,
+    };
     let (rows, y_of_v) = (&scan.rows[..], &scan.y_of_v[..]);
     let kept_in = |rows: std::ops::Range<usize>| -> usize {
         row_kept[rows].iter().map(|&k| k as usize).sum()
@@ -1161,11 +1174,11 @@ fn depth_pass<K: Key>(
             rows,
             y_of_v,
             map.as_deref_mut().map(|m| (m, 0)),
-        );
-        return DepthVoxels {
+        )?;
+        return Ok(DepthVoxels {
             points: voxels.finish(),
             voxel_of_pixel: map,
-        };
+        });
     }
     let starts = band_starts(row_kept, scan.cols.len(), bands);
     let ends = starts.iter().skip(1).copied().chain([rows.len()]);
@@ -1198,8 +1211,10 @@ fn depth_pass<K: Key>(
     let mut voxels: Vec<Voxels<K>> = match spread {
         Bands::Pool => (row_bands.par_iter().zip(parts.par_iter_mut()))
             .map(|(band, part)| run_band(band, part))
-            .collect(),
-        Bands::Threads(_) => on_own_threads(&row_bands, &mut parts, run_band),
+            .collect::<Result<_>>()?,
+        Bands::Threads(_) => {
+            (on_own_threads(&row_bands, &mut parts, run_band).into_iter()).collect::<Result<_>>()?
+        }
     };
     let mut merged = voxels.remove(0);
     let last = voxels.len();
@@ -1221,10 +1236,10 @@ fn depth_pass<K: Key>(
         Bands::Pool => (parts.par_iter_mut().skip(1).zip(remaps.par_iter())).for_each(renumber),
         Bands::Threads(_) => parts.iter_mut().skip(1).zip(&remaps).for_each(renumber),
     }
-    DepthVoxels {
+    Ok(DepthVoxels {
         points: merged.finish(),
         voxel_of_pixel: map,
-    }
+    })
 }
 
 /// `run_band` over every band and its part of the pixel map: the first on
@@ -1285,7 +1300,7 @@ fn band_pass<K: Key>(
     rows: &[usize],
     y_of_v: &[f32],
     mut map: MapPart<'_>,
-) -> Voxels<K> {
+) -> Result<Voxels<K>> {
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
     // Tables sized for the band's own pixels, not the image's (a capacity
@@ -1294,7 +1309,7 @@ fn band_pass<K: Key>(
     // under a 1 GB limit), and absorbing a band walked a table of the whole
     // image's size.
     let max_points = seen.min(rows.len().saturating_mul(ncols));
-    let mut voxels = Voxels::<K>::new(grid, max_points);
+    let mut voxels = Voxels::<K>::new(grid, max_points)?;
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
     let mut weight = vec![0f32; ncols];
     let mut slots = vec![0u32; ncols];
@@ -1322,7 +1337,7 @@ fn band_pass<K: Key>(
             }
         }
     }
-    voxels
+    Ok(voxels)
 }
 
 #[cfg(test)]
@@ -1423,9 +1438,9 @@ mod tests {
             .collect();
         let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
         let (want, _) = reference_sums(&pts, 0.05);
-        let (voxels, _) = add_points::<u32>(&pts, grid_for(lo, hi, 0.05).unwrap());
+        let (voxels, _) = add_points::<u32>(&pts, grid_for(lo, hi, 0.05).unwrap()).unwrap();
         assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
-        let (voxels, _) = add_points::<u64>(&pts, grid_for(lo, hi, 0.05).unwrap());
+        let (voxels, _) = add_points::<u64>(&pts, grid_for(lo, hi, 0.05).unwrap()).unwrap();
         assert_eq!(&voxels.sums[1..voxels.next_slot as usize], &want[..]);
     }
 
@@ -1440,8 +1455,8 @@ mod tests {
         let (lo, hi) = crate::linalg::bounds(&pts).unwrap();
         let grid = || grid_for(lo, hi, 0.01).unwrap();
         assert!(grid().fits_u32());
-        let (narrow, narrow_map) = add_points::<u32>(&pts, grid());
-        let (wide, wide_map) = add_points::<u64>(&pts, grid());
+        let (narrow, narrow_map) = add_points::<u32>(&pts, grid()).unwrap();
+        let (wide, wide_map) = add_points::<u64>(&pts, grid()).unwrap();
         assert_eq!(narrow_map, wide_map);
         assert_eq!(
             narrow.sums[..narrow.next_slot as usize],
@@ -1705,7 +1720,7 @@ mod tests {
         let scan = RowScan::new(DepthImage::U16(&depth), &intr, &DepthOptions::default()).unwrap();
         let (grid, row_kept) = depth_grid(&scan, 0.004).unwrap().unwrap();
         let seen: usize = row_kept.iter().map(|&k| k as usize).sum();
-        let whole = band_pass::<u32>(&scan, grid, seen, &scan.rows, &scan.y_of_v, None);
+        let whole = band_pass::<u32>(&scan, grid, seen, &scan.rows, &scan.y_of_v, None).unwrap();
         let rows = MIN_BAND_ROWS;
         let band = band_pass::<u32>(
             &scan,
@@ -1714,7 +1729,8 @@ mod tests {
             &scan.rows[..rows],
             &scan.y_of_v[..rows],
             None,
-        );
+        )
+        .unwrap();
         let share = rows * w as usize;
         assert!(seen > 4 * share, "the band is a small part of the image");
         assert!(

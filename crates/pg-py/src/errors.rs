@@ -52,6 +52,7 @@ pub fn to_py(err: PgError) -> PyErr {
         // Only `run_interruptible` sets a cancel flag, and it raises the
         // signal's own exception instead; this is the fallback.
         PgError::Cancelled { .. } => PointGraspError::new_err(msg),
+        PgError::OutOfMemory { .. } => pyo3::exceptions::PyMemoryError::new_err(msg),
     }
 }
 
