@@ -986,8 +986,9 @@ pub fn depth_to_voxels_in(
     depth_voxels(&scan, intr.pixel_count(), voxel, pixel_map, bands)
 }
 
-/// The grid of a depth image's points and how many pixels have one, or
-/// `None` for an image without a point.
+/// The grid of a depth image's points and, per kept row, how many of its
+/// pixels have one (the bands' work, [`band_starts`]), or `None` for an
+/// image without a point.
 fn depth_grid(scan: &RowScan<'_>, voxel: f64) -> Result<Option<(Grid, Vec<u32>)>> {
     let Some(ScanBounds {
         lo, hi, row_kept, ..
@@ -1108,8 +1109,8 @@ fn band_starts(row_kept: &[u32], cols: usize, bands: usize) -> Vec<usize> {
 type MapPart<'m> = Option<(&'m mut [i32], usize)>;
 
 /// The voxel pass over one band of rows (`rows`, with their `y_of_v`; `seen`
-/// kept pixels in the image), as compiled by [`simd_dispatch!`] for `u32` or
-/// `u64` keys.
+/// of their pixels have a point), as compiled by [`simd_dispatch!`] for `u32`
+/// or `u64` keys.
 type BandPass<K> =
     fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Result<Voxels<K>>;
 
