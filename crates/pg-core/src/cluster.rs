@@ -343,17 +343,31 @@ impl CellGrid {
         let mut count = vec![0u32; points.len()];
         let mut cell_of_point = vec![0u32; points.len()];
         let mut next = 0u32;
+        // Consecutive points mostly share a cell (a cloud in scan or voxel
+        // order): a run of them takes the cell of its first and adds its
+        // count once, instead of each point's loads waiting on the stores of
+        // the point before (the dense grid's entry and the cell's count).
+        // The same ids, in the same first-touch order.
+        let (mut last_dense, mut last_id, mut run) = (u32::MAX, 0u32, 0u32);
         for (&d, cell) in dense.iter().zip(&mut cell_of_point) {
-            let id = cell_of_dense[d as usize];
-            let is_new = id == 0;
-            // Ids are stored plus one (0: an empty cell).
-            let id = if is_new { next + 1 } else { id };
-            cell_of_dense[d as usize] = id;
-            // Written for an old cell too: the same value again.
-            dense_of_cell[(id - 1) as usize] = d;
-            next += u32::from(is_new);
-            count[(id - 1) as usize] += 1;
-            *cell = id - 1;
+            if d != last_dense {
+                if run > 0 {
+                    count[(last_id - 1) as usize] += run;
+                }
+                let id = cell_of_dense[d as usize];
+                let is_new = id == 0;
+                // Ids are stored plus one (0: an empty cell).
+                let id = if is_new { next + 1 } else { id };
+                cell_of_dense[d as usize] = id;
+                dense_of_cell[(id - 1) as usize] = d;
+                next += u32::from(is_new);
+                (last_dense, last_id, run) = (d, id, 0);
+            }
+            run += 1;
+            *cell = last_id - 1;
+        }
+        if run > 0 {
+            count[(last_id - 1) as usize] += run;
         }
         let n_cells = next as usize;
         dense_of_cell.truncate(n_cells);
