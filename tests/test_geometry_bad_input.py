@@ -823,6 +823,35 @@ def test_nastiest_inputs_do_not_abort_the_interpreter():
 
 # --- review 21: allocation failure, dtypes, masks, alignment, argument names ------
 
+# The end of every memory-limited script below: each of its `calls` either
+# returns or raises MemoryError, a line each, and the interpreter survives.
+TRY_CALLS = textwrap.dedent(
+    """
+    for name, call in calls.items():
+        try:
+            call()
+            print(name, "returned")
+        except MemoryError as e:
+            print(name, "MemoryError", e)
+    print("survived")
+    """
+)
+
+
+def _memory_error_lines(script: str, names: list[str]) -> list[str]:
+    """Run `script` + TRY_CALLS in a fresh interpreter; assert it survived and
+    each call raised MemoryError; return the calls' lines."""
+    run = subprocess.run(
+        [sys.executable, "-c", script + TRY_CALLS], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = run.stdout.splitlines()
+    assert lines[-1] == "survived", run.stdout
+    for name, line in zip(names, lines):
+        assert line.startswith(f"{name} MemoryError"), line
+    return lines[: len(names)]
+
+
 HUGE_CONVERSIONS = textwrap.dedent(
     """
     import resource
@@ -841,13 +870,6 @@ HUGE_CONVERSIONS = textwrap.dedent(
         "polygon": lambda: _core.prism_crop(small, [0, 0, 1, 0], poly, min_height=0, max_height=1),
         "triangles": lambda: _core.RenderScene([(small, tri)]),
     }
-    for name, call in calls.items():
-        try:
-            call()
-            print(name, "returned")
-        except MemoryError as e:
-            print(name, "MemoryError", e)
-    print("survived")
     """
 )
 
@@ -855,14 +877,8 @@ HUGE_CONVERSIONS = textwrap.dedent(
 def test_a_conversion_that_cannot_be_allocated_raises_memory_error():
     # It aborted the interpreter (SIGABRT, "memory allocation of 3221225472 bytes
     # failed"): the float64 -> float32 copy was reserved infallibly.
-    run = subprocess.run(
-        [sys.executable, "-c", HUGE_CONVERSIONS], capture_output=True, text=True, timeout=120
-    )
-    assert run.returncode == 0, run.stderr[-2000:]
-    lines = run.stdout.splitlines()
-    assert lines[-1] == "survived", run.stdout
-    for name, line in zip(["points", "indices", "polygon", "triangles"], lines):
-        assert line.startswith(f"{name} MemoryError"), line
+    names = ["points", "indices", "polygon", "triangles"]
+    for name, line in zip(names, _memory_error_lines(HUGE_CONVERSIONS, names)):
         assert f"`{name}`" in line and "bytes" in line, line
 
 
@@ -884,13 +900,6 @@ HUGE_FRAME = textwrap.dedent(
         "depth_to_points": lambda: _core.depth_to_points(depth, *intr),
         "depth_to_voxels": lambda: _core.depth_to_voxels(depth, *intr, 0.004, pixel_map=True),
     }
-    for name, call in calls.items():
-        try:
-            call()
-            print(name, "returned")
-        except MemoryError as e:
-            print(name, "MemoryError", e)
-    print("survived")
     """
 )
 
@@ -898,14 +907,7 @@ HUGE_FRAME = textwrap.dedent(
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="caps memory by RLIMIT_AS")
 def test_a_frame_too_large_for_memory_raises_memory_error():
     # The core's cloud and voxel tables were reserved infallibly: an abort.
-    run = subprocess.run(
-        [sys.executable, "-c", HUGE_FRAME], capture_output=True, text=True, timeout=120
-    )
-    assert run.returncode == 0, run.stderr[-2000:]
-    lines = run.stdout.splitlines()
-    assert lines[-1] == "survived", run.stdout
-    for name, line in zip(["depth_to_points", "depth_to_voxels"], lines):
-        assert line.startswith(f"{name} MemoryError"), line
+    for line in _memory_error_lines(HUGE_FRAME, ["depth_to_points", "depth_to_voxels"]):
         assert "cannot allocate" in line and "bytes" in line, line
 
 

@@ -307,25 +307,23 @@ impl<'a> RowScan<'a> {
     }
 }
 
-/// Exact bounds of the points a [`RowScan`] makes, and their count, in all
-/// and per kept row (what splitting the rows into bands of equal work needs).
+/// Exact bounds of the points a [`RowScan`] makes, and their count per kept
+/// row (what splitting the rows into bands of equal work needs).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct ScanBounds {
     pub lo: Point3,
     pub hi: Point3,
-    pub kept: usize,
     pub row_kept: Vec<u32>,
 }
 
 /// Per column and per row, the smallest and largest kept depth (raw
-/// sensor units, or the bit patterns of depths in metres), and the count of
-/// kept pixels.
+/// sensor units, or the bit patterns of depths in metres), and per row the
+/// count of kept pixels.
 struct DepthExtremes<T> {
     col_lo: Vec<T>,
     col_hi: Vec<T>,
     row_lo: Vec<T>,
     row_hi: Vec<T>,
-    kept: usize,
     row_kept: Vec<u32>,
 }
 
@@ -352,7 +350,6 @@ fn depth_extremes<D: Copy, T: Copy + Ord>(
         col_hi: vec![none_hi; ncols],
         row_lo: vec![none_lo; nrows],
         row_hi: vec![none_hi; nrows],
-        kept: 0,
         row_kept: vec![0; nrows],
     };
     let mut buf = Vec::new();
@@ -387,7 +384,6 @@ fn depth_extremes<D: Copy, T: Copy + Ord>(
         ex.row_lo[r] = lo;
         ex.row_hi[r] = hi;
         ex.row_kept[r] = kept;
-        ex.kept += kept as usize;
     }
     ex
 }
@@ -472,7 +468,7 @@ impl RowScan<'_> {
         ex: DepthExtremes<T>,
         z_of: impl Fn(T) -> f32,
     ) -> Option<ScanBounds> {
-        if ex.kept == 0 {
+        if ex.row_kept.iter().all(|&k| k == 0) {
             return None;
         }
         let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
@@ -497,7 +493,6 @@ impl RowScan<'_> {
         Some(ScanBounds {
             lo,
             hi,
-            kept: ex.kept,
             row_kept: ex.row_kept,
         })
     }
@@ -650,12 +645,7 @@ mod tests {
                         cloud.pixels.iter().filter(|p| row.contains(p)).count() as u32
                     })
                     .collect();
-                let want = ScanBounds {
-                    lo,
-                    hi,
-                    kept: cloud.points.len(),
-                    row_kept,
-                };
+                let want = ScanBounds { lo, hi, row_kept };
                 assert_eq!(got, Some(want), "{o:?}");
             }
         }

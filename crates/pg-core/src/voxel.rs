@@ -1015,13 +1015,9 @@ fn depth_voxels(
     bands: Bands,
 ) -> Result<DepthVoxels> {
     let Some((grid, row_kept)) = depth_grid(scan, voxel)? else {
-        let map = match pixel_map {
-            true => Some(PgError::try_filled(pixel_count, -1, "the pixel map")?),
-            false => None,
-        };
         return Ok(DepthVoxels {
             points: Vec::new(),
-            voxel_of_pixel: map,
+            voxel_of_pixel: empty_pixel_map(pixel_count, pixel_map)?,
         });
     };
     if grid.fits_u32() {
@@ -1045,6 +1041,12 @@ fn depth_voxels(
             band_pass_u64,
         )
     }
+}
+
+/// With `pixel_map`, a map of `pixel_count` pixels without a voxel (-1), or
+/// [`PgError::OutOfMemory`]; `None` without.
+fn empty_pixel_map(pixel_count: usize, pixel_map: bool) -> Result<Option<Vec<i32>>> {
+    (pixel_map.then(|| PgError::try_filled(pixel_count, -1, "the pixel map"))).transpose()
 }
 
 /// Kept pixels below which the voxel pass of a depth image stays on one
@@ -1158,10 +1160,7 @@ fn depth_pass<K: Key>(
     pass: BandPass<K>,
 ) -> Result<DepthVoxels> {
     use rayon::prelude::*;
-    let mut map = match pixel_map {
-        true => Some(PgError::try_filled(pixel_count, -1i32, "the pixel map")?),
-        false => None,
-    };
+    let mut map = empty_pixel_map(pixel_count, pixel_map)?;
     let (rows, y_of_v) = (&scan.rows[..], &scan.y_of_v[..]);
     let kept_in = |rows: std::ops::Range<usize>| -> usize {
         row_kept[rows].iter().map(|&k| k as usize).sum()
@@ -1183,9 +1182,8 @@ fn depth_pass<K: Key>(
     }
     let starts = band_starts(row_kept, scan.cols.len(), bands);
     let ends = starts.iter().skip(1).copied().chain([rows.len()]);
-    let ranges: Vec<std::ops::Range<usize>> = starts.iter().zip(ends).map(|(&a, b)| a..b).collect();
-    let row_bands: Vec<(&[usize], &[f32], usize)> = (ranges.iter())
-        .map(|r| (&rows[r.clone()], &y_of_v[r.clone()], kept_in(r.clone())))
+    let row_bands: Vec<(&[usize], &[f32], usize)> = (starts.iter().zip(ends))
+        .map(|(&a, b)| (&rows[a..b], &y_of_v[a..b], kept_in(a..b)))
         .collect();
     // The map split where each band's first row starts (band 0 from pixel 0).
     let mut parts: Vec<MapPart<'_>> = Vec::with_capacity(row_bands.len());
@@ -1304,11 +1302,11 @@ fn band_pass<K: Key>(
 ) -> Result<Voxels<K>> {
     let ncols = scan.cols.len();
     let mut z_row = vec![0f32; ncols];
-    // Tables sized for the band's own pixels, not the image's (a capacity
-    // hint: they grow past it). Sized for the image, n bands reserved n
-    // times the memory of one pass (a 4000x3000 frame on 8 threads ran out
-    // under a 1 GB limit), and absorbing a band walked a table of the whole
-    // image's size.
+    // Tables sized for the band's own points (`seen`, at most its pixels),
+    // not the image's (a capacity hint: they grow past it). Sized for the image, n bands
+    // reserved n times the memory of one pass (a 4000x3000 frame on 8
+    // threads ran out under a 1 GB limit), and absorbing a band walked a
+    // table of the whole image's size.
     let max_points = seen.min(rows.len().saturating_mul(ncols));
     let mut voxels = Voxels::<K>::new(grid, max_points)?;
     let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
