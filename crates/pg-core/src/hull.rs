@@ -581,7 +581,7 @@ simd_dispatch! {
             flags[len..].fill(false);
             // The set bits walked in the body (in a closure, LLVM kept the
             // full test out of the SIMD build).
-            let mut mask = crate::simd::bit_mask(flags.iter().copied());
+            let mut mask = crate::simd::bool_mask(&flags);
             while mask != 0 {
                 let (b, w) = (mask.trailing_zeros() as usize % BLOCK, waiting % BLOCK);
                 mask &= mask - 1;

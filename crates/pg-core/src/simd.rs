@@ -71,6 +71,23 @@ pub(crate) fn bit_mask(flags: impl Iterator<Item = bool>) -> u64 {
         .fold(0u64, |m, (j, f)| m | u64::from(f) << j)
 }
 
+/// 64 flags as one bit mask, flag `j` at bit `j`. Eight flags (bytes 0 or 1)
+/// are read as one little-endian u64 and gathered by one multiply: byte
+/// `i`'s bit, at `8 i`, lands at `56 + i` (the partial products of the
+/// other bytes fall below bit 56 or past bit 63), so the top byte is the
+/// eight flags. [`bit_mask`] on bools compiled to a byte insert and extract
+/// per flag, more than the test that made the flags.
+#[inline(always)]
+pub(crate) fn bool_mask(flags: &[bool; 64]) -> u64 {
+    flags
+        .chunks_exact(8)
+        .enumerate()
+        .fold(0, |mask, (g, eight)| {
+            let bytes = u64::from_le_bytes(std::array::from_fn(|k| u8::from(eight[k])));
+            mask | (bytes.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * g)
+        })
+}
+
 /// Push `base + b` for every set bit `b` of `mask`, lowest first.
 #[inline(always)]
 pub(crate) fn push_bits(out: &mut Vec<u32>, base: u32, mask: u64) {
@@ -80,7 +97,7 @@ pub(crate) fn push_bits(out: &mut Vec<u32>, base: u32, mask: u64) {
 /// Push `base + j` for every `flags[j]` that is set.
 #[inline(always)]
 pub(crate) fn push_flagged(out: &mut Vec<u32>, base: u32, flags: &[bool; 64]) {
-    push_bits(out, base, bit_mask(flags.iter().copied()));
+    push_bits(out, base, bool_mask(flags));
 }
 
 /// Tests set this to run the baseline build of every [`simd_dispatch!`]
@@ -94,6 +111,27 @@ mod tests {
     use super::FORCE_BASELINE;
     use crate::depth::{depth_to_points, DepthImage, DepthOptions, Intrinsics};
     use std::sync::atomic::Ordering;
+
+    /// The multiply of `bool_mask` packs every pattern of eight flags, at
+    /// every place in the 64.
+    #[test]
+    fn bool_mask_is_bit_mask() {
+        for pattern in 0..256u64 {
+            for g in 0..8 {
+                let mut flags = [false; 64];
+                for b in 0..8 {
+                    flags[8 * g + b] = pattern >> b & 1 == 1;
+                }
+                // Noise in the other groups must not leak into this one.
+                flags[(8 * g + 8 + (pattern as usize % 7)) % 64] ^= g % 2 == 1;
+                assert_eq!(
+                    super::bool_mask(&flags),
+                    super::bit_mask(flags.iter().copied()),
+                    "{flags:?}"
+                );
+            }
+        }
+    }
 
     /// Every dispatched kernel gives the same bits in its vectorised build
     /// (the one this CPU picks) and in the baseline build.

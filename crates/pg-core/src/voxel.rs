@@ -542,7 +542,6 @@ struct Runs {
     /// Its super-cell's block, and the voxel's index in the block.
     block: [u32; CHUNK],
     local: [u32; CHUNK],
-    /// Its slot.
     /// Its slot, at `slot[i + 1]`: `slot[0]` is the run open from the last
     /// chunk, so a point's slot is `slot[heads up to it]`.
     slot: [u32; CHUNK + 1],
@@ -627,8 +626,13 @@ impl<K: Key> Voxels<K> {
         let [xs, ys, zs] = cols;
         let lanes = &mut self.lanes;
         // Rare: a quick quotient too close to an integer to trust, redone
-        // exactly (the flags walked as bit masks, 64 points at a time).
+        // exactly (the flags walked as bit masks, 64 points at a time). A
+        // block with none, nearly every one, costs an OR of its flags (a
+        // reduction that vectorises; making its mask took 2 % of the pass).
         for (block, flags) in lanes.close[..len].chunks(64).enumerate() {
+            if flags.iter().fold(0, |any, &c| any | c) == 0 {
+                continue;
+            }
             let mask = simd::bit_mask(flags.iter().map(|&c| c != 0));
             simd::for_each_bit(mask, |b| {
                 let j = block * 64 + b as usize;
