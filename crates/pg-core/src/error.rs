@@ -78,6 +78,18 @@ impl PgError {
         })?;
         Ok(v)
     }
+    /// Room in `v` for `additional` more elements (amortised growth, as
+    /// `push` would), or [`PgError::OutOfMemory`] naming `what`.
+    pub(crate) fn try_reserve<T>(
+        v: &mut Vec<T>,
+        additional: usize,
+        what: &'static str,
+    ) -> Result<()> {
+        v.try_reserve(additional).map_err(|_| Self::OutOfMemory {
+            what,
+            bytes: (v.len().saturating_add(additional)).saturating_mul(std::mem::size_of::<T>()),
+        })
+    }
     /// `len` copies of `value`, or [`PgError::OutOfMemory`].
     pub(crate) fn try_filled<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>> {
         let mut v = Self::try_vec(len, what)?;

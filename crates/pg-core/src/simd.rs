@@ -12,6 +12,10 @@
 /// bodies keep their lane order fixed, so every build gives bit-identical
 /// results.
 macro_rules! simd_dispatch {
+    // A function without a return type: as one returning `()`.
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        simd_dispatch! { $(#[$meta])* $vis fn $name($($arg: $ty),*) -> () $body }
+    };
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) -> $ret {

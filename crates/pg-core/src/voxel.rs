@@ -331,6 +331,57 @@ impl<K: Key> BlockTable<K> {
         }
     }
 
+    /// [`Self::with_capacity`], or [`PgError::OutOfMemory`].
+    fn try_with_capacity(n: usize, shift: [u32; 2]) -> Result<Self> {
+        const WHAT: &str = "the voxel pass's super-cell table";
+        let size = (n.saturating_add(n / 2).max(16).checked_next_power_of_two()).ok_or(
+            PgError::OutOfMemory {
+                what: WHAT,
+                bytes: usize::MAX,
+            },
+        )?;
+        Ok(Self {
+            entries: PgError::try_filled(size, (K::ZERO, 0), WHAT)?,
+            mask: size - 1,
+            len: 0,
+            shift,
+        })
+    }
+
+    /// How many more keys fit before the table grows.
+    fn room(&self) -> usize {
+        (7 * self.entries.len() / 10).saturating_sub(self.len)
+    }
+
+    /// Room for `more` keys without growing in [`Self::get_or_insert`]
+    /// (whose growth aborts on failure), rehashed into a larger table now
+    /// if need be, or [`PgError::OutOfMemory`]. For a merge, whose count
+    /// of new keys is known.
+    fn reserve(&mut self, more: usize) -> Result<()> {
+        if self.room() >= more {
+            return Ok(());
+        }
+        let wanted = (self.len.saturating_add(more)).max(2 * self.entries.len() * 7 / 10);
+        let mut grown = Self::try_with_capacity(wanted, self.shift)?;
+        grown.rehash_from(&self.entries);
+        grown.len = self.len;
+        *self = grown;
+        Ok(())
+    }
+
+    /// Enter every key of `entries` (another table's), which are distinct.
+    fn rehash_from(&mut self, entries: &[(K, u32)]) {
+        for &(k, block) in entries {
+            if k != K::ZERO {
+                let mut i = self.home(k.widen() - 1);
+                while self.entries[i].0 != K::ZERO {
+                    i = (i + 1) & self.mask;
+                }
+                self.entries[i] = (k, block);
+            }
+        }
+    }
+
     /// The first entry to probe for a super-cell: a multiplicative hash of
     /// all but the low two bits of its x, which pick the entry in a group
     /// of four (32 or 64 bytes, within one cache line). Most lookups are of
@@ -383,21 +434,15 @@ impl<K: Key> BlockTable<K> {
         }
     }
 
+    /// [`Self::get_or_insert`]'s growth (a merge reserves first,
+    /// [`Self::reserve`]).
     #[cold]
     fn grow(&mut self) {
         let old = std::mem::replace(
             self,
             Self::with_capacity(2 * self.entries.len(), self.shift),
         );
-        for &(k, block) in &old.entries {
-            if k != K::ZERO {
-                let mut i = self.home(k.widen() - 1);
-                while self.entries[i].0 != K::ZERO {
-                    i = (i + 1) & self.mask;
-                }
-                self.entries[i] = (k, block);
-            }
-        }
+        self.rehash_from(&old.entries);
         self.len = old.len;
     }
 }
@@ -555,7 +600,7 @@ impl<K: Key> Voxels<K> {
     /// [`PgError::OutOfMemory`] for an input too large, not an abort.
     fn new(grid: Grid, max_points: usize) -> Result<Self> {
         Ok(Self {
-            supers: BlockTable::with_capacity(max_points / 64 + 16, grid.shift),
+            supers: BlockTable::try_with_capacity(max_points / 64 + 16, grid.shift)?,
             blocks: PgError::try_vec(max_points / 64 + 16, "the voxel pass's blocks")?,
             cache: Box::new([(K::ZERO, 0); SUPER_CACHE]),
             grid,
@@ -578,6 +623,30 @@ impl<K: Key> Voxels<K> {
             }),
             lanes: KeyLanes::new(),
         })
+    }
+
+    /// How many more points [`Self::add_chunk`] can take without its sums
+    /// or blocks growing ([`Self::room_for`]).
+    #[inline]
+    fn room(&self) -> usize {
+        let slots = self.sums.capacity().saturating_sub(self.next_slot as usize);
+        slots.min(self.blocks.capacity() - self.blocks.len())
+    }
+
+    /// Room for `points` more points in [`Self::add_chunk`] without a
+    /// reallocation of its two large tables there: every point can be a
+    /// new voxel (a slot, whose sums `add_chunk` zeroes within the
+    /// capacity) and a new block. Reserved fallibly
+    /// ([`PgError::OutOfMemory`]), not aborted on. (The super-cell table,
+    /// about 1/25 of the sums' bytes, still grows in the pass: reserving
+    /// for every point a super-cell of its own kept it several times its
+    /// size.)
+    fn room_for(&mut self, points: usize) -> Result<()> {
+        let more_slots = (self.next_slot as usize + points).saturating_sub(self.sums.len());
+        PgError::try_reserve(&mut self.sums, more_slots, "the voxel sums")?;
+        // Capacity for `points` past the blocks there are (a no-op when the
+        // room is there).
+        PgError::try_reserve(&mut self.blocks, points, "the voxel pass's blocks")
     }
 
     /// The block of super-cell `super_key` on a cache miss (a free function
@@ -648,7 +717,9 @@ impl<K: Key> Voxels<K> {
         // cloud up front: a 2 MB memset on the bench frame, 3 % of the pass.
         let needed = self.next_slot as usize + len;
         if self.sums.len() < needed {
-            self.sums.resize(needed, [0.0; 4]);
+            // Within the capacity `room_for` reserved: no reallocation.
+            let more = needed - self.sums.len();
+            self.sums.extend(std::iter::repeat_n([0.0; 4], more));
         }
         // (1) Run heads, in a loop that vectorises (a skipped point's key is
         // Key::NONE, module doc), then the chunk's prefix sums before them. The
@@ -790,10 +861,10 @@ impl<K: Key> Voxels<K> {
     /// O(`band`'s table and voxels): a walk of its super-cell table (sized
     /// by its share of the image's pixels, [`depth_pass`]), one lookup per
     /// super-cell, a scan of its block, and an add or a push per voxel.
-    fn absorb(&mut self, band: &Self, index_new: bool) -> Vec<u32> {
+    fn absorb(&mut self, band: &Self, index_new: bool) -> Result<Vec<u32>> {
         let band_slots = band.next_slot as usize;
         // Per slot of `band`: its slot here (0: none yet).
-        let mut slot_here = vec![0u32; band_slots];
+        let mut slot_here = PgError::try_filled(band_slots, 0u32, "a band's voxel numbers")?;
         let band_cells = || (band.supers.entries.iter()).filter(|&&(tag, _)| tag != K::ZERO);
         for &(tag, block) in band_cells() {
             let Some(own) = self.supers.get(tag.widen() - 1) else {
@@ -808,6 +879,7 @@ impl<K: Key> Voxels<K> {
         }
         let first_new = self.next_slot;
         self.sums.truncate(self.next_slot as usize);
+        PgError::try_reserve(&mut self.sums, band_slots, "the voxel sums")?;
         for (here, sum) in slot_here.iter_mut().zip(&band.sums[..band_slots]).skip(1) {
             if *here == 0 {
                 *here = self.next_slot;
@@ -819,6 +891,8 @@ impl<K: Key> Voxels<K> {
             }
         }
         if index_new {
+            PgError::try_reserve(&mut self.blocks, band.supers.len, "the voxel pass's blocks")?;
+            self.supers.reserve(band.supers.len)?;
             for &(tag, block) in band_cells() {
                 let super_key = tag.widen() - 1;
                 let fresh = self.blocks.len() as u32;
@@ -834,12 +908,17 @@ impl<K: Key> Voxels<K> {
                 }
             }
         }
-        slot_here.iter().skip(1).map(|&s| s - 1).collect()
+        let mut remap = PgError::try_vec(band_slots, "a band's voxel numbers")?;
+        remap.extend(slot_here.iter().skip(1).map(|&s| s - 1));
+        Ok(remap)
     }
 
-    /// The centroids, in slot order.
-    fn finish(self) -> Vec<Point3> {
-        centroids(&self.sums[1..self.next_slot as usize])
+    /// The centroids, in slot order, or [`PgError::OutOfMemory`].
+    fn finish(self) -> Result<Vec<Point3>> {
+        let sums = &self.sums[1..self.next_slot as usize];
+        let mut points = PgError::try_vec(sums.len(), "the voxel centroids")?;
+        centroids(sums, &mut points);
+        Ok(points)
     }
 }
 
@@ -847,13 +926,12 @@ simd_dispatch! {
     /// Each voxel's centroid, `sum / count`: in a SIMD build the three
     /// divisions are one 4-lane division (the same quotients as three scalar
     /// ones, Open3D's).
-    fn centroids(sums: &[[f64; 4]]) -> Vec<Point3> {
-        sums.iter()
-            .map(|s| {
-                let q: [f64; 4] = std::array::from_fn(|k| s[k] / s[3]);
-                [q[0] as f32, q[1] as f32, q[2] as f32]
-            })
-            .collect()
+    fn centroids(sums: &[[f64; 4]], out: &mut Vec<Point3>) {
+        // Into a reserved vector: the extend does not allocate.
+        out.extend(sums.iter().map(|s| {
+            let q: [f64; 4] = std::array::from_fn(|k| s[k] / s[3]);
+            [q[0] as f32, q[1] as f32, q[2] as f32]
+        }));
     }
 }
 
@@ -895,10 +973,10 @@ simd_dispatch! {
     fn points_voxels(points: &[Point3], grid: Grid) -> Result<VoxelDown> {
         let (points, voxel_of_input) = if grid.fits_u32() {
             let (voxels, voxel_of_input) = add_points::<u32>(points, grid)?;
-            (voxels.finish(), voxel_of_input)
+            (voxels.finish()?, voxel_of_input)
         } else {
             let (voxels, voxel_of_input) = add_points::<u64>(points, grid)?;
-            (voxels.finish(), voxel_of_input)
+            (voxels.finish()?, voxel_of_input)
         };
         Ok(VoxelDown {
             points,
@@ -921,6 +999,7 @@ fn add_points<K: Key>(points: &[Point3], grid: Grid) -> Result<(Voxels<K>, Vec<u
             }
         }
         let n = chunk.len();
+        voxels.room_for(n)?;
         voxels.add_chunk::<true>(
             [&cols[0][..n], &cols[1][..n], &cols[2][..n]],
             &[1.0; CHUNK][..n],
@@ -1032,7 +1111,7 @@ fn depth_voxels(
             pixel_count,
             pixel_map,
             bands,
-            band_pass_u32,
+            rows_pass_u32,
         )
     } else {
         depth_pass::<u64>(
@@ -1042,7 +1121,7 @@ fn depth_voxels(
             pixel_count,
             pixel_map,
             bands,
-            band_pass_u64,
+            rows_pass_u64,
         )
     }
 }
@@ -1114,35 +1193,33 @@ fn band_starts(row_kept: &[u32], cols: usize, bands: usize) -> Vec<usize> {
 /// its first row to the next band's, and the pixel index where it starts.
 type MapPart<'m> = Option<(&'m mut [i32], usize)>;
 
-/// The voxel pass over one band of rows (`rows`, with their `y_of_v`; `seen`
-/// of their pixels have a point), as compiled by [`simd_dispatch!`] for `u32`
-/// or `u64` keys.
-type BandPass<K> =
-    fn(&RowScan<'_>, Grid, usize, &[usize], &[f32], MapPart<'_>) -> Result<Voxels<K>>;
+/// [`rows_pass`] as compiled by [`simd_dispatch!`] for `u32` or `u64` keys.
+type RowsPass<K> =
+    fn(Voxels<K>, &mut RowBuffers, &RowScan<'_>, &[usize], &[f32], &mut MapPart<'_>) -> Voxels<K>;
 
 simd_dispatch! {
-    fn band_pass_u32(
+    fn rows_pass_u32(
+        voxels: Voxels<u32>,
+        bufs: &mut RowBuffers,
         scan: &RowScan<'_>,
-        grid: Grid,
-        seen: usize,
         rows: &[usize],
         y_of_v: &[f32],
-        map: MapPart<'_>,
-    ) -> Result<Voxels<u32>> {
-        band_pass::<u32>(scan, grid, seen, rows, y_of_v, map)
+        map: &mut MapPart<'_>,
+    ) -> Voxels<u32> {
+        rows_pass::<u32>(voxels, bufs, scan, rows, y_of_v, map)
     }
 }
 
 simd_dispatch! {
-    fn band_pass_u64(
+    fn rows_pass_u64(
+        voxels: Voxels<u64>,
+        bufs: &mut RowBuffers,
         scan: &RowScan<'_>,
-        grid: Grid,
-        seen: usize,
         rows: &[usize],
         y_of_v: &[f32],
-        map: MapPart<'_>,
-    ) -> Result<Voxels<u64>> {
-        band_pass::<u64>(scan, grid, seen, rows, y_of_v, map)
+        map: &mut MapPart<'_>,
+    ) -> Voxels<u64> {
+        rows_pass::<u64>(voxels, bufs, scan, rows, y_of_v, map)
     }
 }
 
@@ -1161,7 +1238,7 @@ fn depth_pass<K: Key>(
     pixel_count: usize,
     pixel_map: bool,
     spread: Bands,
-    pass: BandPass<K>,
+    rows_pass: RowsPass<K>,
 ) -> Result<DepthVoxels> {
     use rayon::prelude::*;
     let mut map = empty_pixel_map(pixel_count, pixel_map)?;
@@ -1171,16 +1248,17 @@ fn depth_pass<K: Key>(
     };
     let bands = band_count(rows.len(), scan.cols.len(), spread);
     if bands <= 1 {
-        let voxels = pass(
+        let voxels = band_pass(
             scan,
             grid,
             kept_in(0..rows.len()),
             rows,
             y_of_v,
             map.as_deref_mut().map(|m| (m, 0)),
+            rows_pass,
         )?;
         return Ok(DepthVoxels {
-            points: voxels.finish(),
+            points: voxels.finish()?,
             voxel_of_pixel: map,
         });
     }
@@ -1209,7 +1287,7 @@ fn depth_pass<K: Key>(
     }
     let run_band = |&(rows, y_of_v, seen): &(&[usize], &[f32], usize), part: &mut MapPart<'_>| {
         let part = part.as_mut().map(|(m, at)| (&mut **m, *at));
-        pass(scan, grid, seen, rows, y_of_v, part)
+        band_pass(scan, grid, seen, rows, y_of_v, part, rows_pass)
     };
     let mut voxels: Vec<Voxels<K>> = match spread {
         Bands::Pool => (row_bands.par_iter().zip(parts.par_iter_mut()))
@@ -1223,7 +1301,7 @@ fn depth_pass<K: Key>(
     let last = voxels.len();
     let remaps: Vec<Vec<u32>> = (voxels.iter().enumerate())
         .map(|(b, band)| merged.absorb(band, b + 1 < last))
-        .collect();
+        .collect::<Result<_>>()?;
     drop(voxels);
     // Each later band's pixels from its own voxel numbers to the merged ones:
     // on the pool in a pool; with threads of its own, in a plain loop (a
@@ -1240,7 +1318,7 @@ fn depth_pass<K: Key>(
         Bands::Threads(_) => parts.iter_mut().skip(1).zip(&remaps).for_each(renumber),
     }
     Ok(DepthVoxels {
-        points: merged.finish(),
+        points: merged.finish()?,
         voxel_of_pixel: map,
     })
 }
@@ -1295,6 +1373,12 @@ fn on_own_threads<B: Sync, P: Send, R: Send>(
 /// The voxel pass over the rows `rows` (and their `y_of_v`) of `scan`, of
 /// whose pixels `seen` make a point, writing each pixel's voxel (this
 /// pass's numbering) to `map` if given.
+///
+/// The rows go to `rows_pass` in batches that fit in the room the tables
+/// have ([`Voxels::room`]); when a row does not fit, the room for
+/// [`ROOM_ROWS`] more is reserved here, fallibly. So no table grows (and
+/// aborts on failure) inside the vectorised loops, which then have no
+/// error path (one in the row loop cost 4 % more instructions there).
 #[inline(always)]
 fn band_pass<K: Key>(
     scan: &RowScan<'_>,
@@ -1303,9 +1387,9 @@ fn band_pass<K: Key>(
     rows: &[usize],
     y_of_v: &[f32],
     mut map: MapPart<'_>,
+    rows_pass: RowsPass<K>,
 ) -> Result<Voxels<K>> {
     let ncols = scan.cols.len();
-    let mut z_row = vec![0f32; ncols];
     // Tables sized for the band's own points (`seen`, at most its pixels),
     // not the image's (a capacity hint: they grow past it). Sized for the image, n bands
     // reserved n times the memory of one pass (a 4000x3000 frame on 8
@@ -1313,11 +1397,68 @@ fn band_pass<K: Key>(
     // table of the whole image's size.
     let max_points = seen.min(rows.len().saturating_mul(ncols));
     let mut voxels = Voxels::<K>::new(grid, max_points)?;
-    let (mut x_row, mut y_row) = (vec![0f32; ncols], vec![0f32; ncols]);
-    let mut weight = vec![0f32; ncols];
-    let mut slots = vec![0u32; ncols];
+    let mut bufs = RowBuffers {
+        x: vec![0f32; ncols],
+        y: vec![0f32; ncols],
+        z: vec![0f32; ncols],
+        weight: vec![0f32; ncols],
+        slots: vec![0u32; ncols],
+    };
+    let mut done = 0;
+    while done < rows.len() {
+        let left = rows.len() - done;
+        let mut batch = (voxels.room() / ncols.max(1)).min(left);
+        if batch == 0 {
+            voxels.room_for(ROOM_ROWS.min(left).saturating_mul(ncols))?;
+            batch = (voxels.room() / ncols.max(1)).clamp(1, left);
+        }
+        let at = done..done + batch;
+        // By value, not by reference: held in the pass's own frame, the
+        // tables' fields stay in registers (1.5 % fewer instructions).
+        voxels = rows_pass(
+            voxels,
+            &mut bufs,
+            scan,
+            &rows[at.clone()],
+            &y_of_v[at],
+            &mut map,
+        );
+        done += batch;
+    }
+    Ok(voxels)
+}
+
+/// Rows whose room [`band_pass`] reserves when the tables are full.
+const ROOM_ROWS: usize = 4;
+
+/// One row's coordinate columns, weights and slots.
+struct RowBuffers {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    weight: Vec<f32>,
+    slots: Vec<u32>,
+}
+
+/// The rows `rows` into `voxels`, which has room for all their points
+/// ([`band_pass`]).
+#[inline(always)]
+fn rows_pass<K: Key>(
+    mut voxels: Voxels<K>,
+    bufs: &mut RowBuffers,
+    scan: &RowScan<'_>,
+    rows: &[usize],
+    y_of_v: &[f32],
+    map: &mut MapPart<'_>,
+) -> Voxels<K> {
+    let ncols = scan.cols.len();
+    // Slices of the row length, taken once: the loops below then know
+    // their bounds (through `bufs`, each Vec's length was loaded again).
+    let [x_row, y_row, z_row, weight] =
+        [&mut bufs.x, &mut bufs.y, &mut bufs.z, &mut bufs.weight].map(|b| &mut b[..ncols]);
+    let slots = &mut bufs.slots[..ncols];
     for (&v, &y_of_v) in rows.iter().zip(y_of_v) {
-        scan.fill_z(v, &mut z_row);
+        scan.fill_z(v, z_row);
         for i in 0..ncols {
             let keep = scan.keep(z_row[i]);
             // No-data pixels become the origin of the camera, weight 0.
@@ -1335,17 +1476,67 @@ fn band_pass<K: Key>(
         }
         if let Some((map, at)) = map.as_mut() {
             let row = scan.row_start(v) - *at;
-            for ((&u, &slot), &w) in scan.cols.iter().zip(&slots).zip(&weight) {
+            for ((&u, &slot), &w) in scan.cols.iter().zip(&*slots).zip(&*weight) {
                 map[row + u] = if w != 0.0 { slot as i32 } else { -1 };
             }
         }
     }
-    Ok(voxels)
+    voxels
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The voxel pass's tables report a size they cannot get as an error,
+    /// not an abort; `reserve` makes room that later inserts do not grow.
+    #[test]
+    fn tables_reserve_fallibly() {
+        let oom = |r: Result<()>| matches!(r, Err(PgError::OutOfMemory { .. }));
+        assert!(oom(
+            BlockTable::<u32>::try_with_capacity(1 << 60, [4, 2]).map(drop)
+        ));
+        assert!(oom(BlockTable::<u64>::try_with_capacity(
+            usize::MAX,
+            [4, 2]
+        )
+        .map(drop)));
+        let mut sums: Vec<[f64; 4]> = vec![[0.0; 4]];
+        let err = PgError::try_reserve(&mut sums, usize::MAX / 64, "the voxel sums");
+        assert!(matches!(
+            err,
+            Err(PgError::OutOfMemory {
+                what: "the voxel sums",
+                ..
+            })
+        ));
+        assert_eq!(
+            sums.len(),
+            1,
+            "a failed reservation leaves the vector as it was"
+        );
+        let mut table = BlockTable::<u32>::try_with_capacity(10, [4, 2]).unwrap();
+        for key in 0..10u64 {
+            assert_eq!(table.get_or_insert(key << 2, key as u32), key as u32);
+        }
+        let size = table.entries.len();
+        table.reserve(1000).unwrap();
+        assert!(table.room() >= 1000);
+        let grown = table.entries.len();
+        assert!(grown > size);
+        for key in 10..1010u64 {
+            table.get_or_insert(key << 2, key as u32);
+        }
+        assert_eq!(
+            table.entries.len(),
+            grown,
+            "inserts within the reserved room do not grow"
+        );
+        for key in 0..1010u64 {
+            assert_eq!(table.get(key << 2), Some(key as u32));
+        }
+        assert!(oom(table.reserve(usize::MAX)));
+    }
 
     #[test]
     fn averages_per_voxel_and_maps_inputs() {
@@ -1715,23 +1906,74 @@ mod tests {
         check(&spike, 4);
     }
 
+    /// The scan of a u16 image with default options, its 4 mm grid, and
+    /// its count of pixels with a point.
+    fn scan_and_grid<'d>(depth: &'d [u16], intr: &Intrinsics) -> (RowScan<'d>, Grid, usize) {
+        let scan = RowScan::new(DepthImage::U16(depth), intr, &DepthOptions::default()).unwrap();
+        let (grid, row_kept) = depth_grid(&scan, 0.004).unwrap().unwrap();
+        let seen = row_kept.iter().map(|&k| k as usize).sum();
+        (scan, grid, seen)
+    }
+
+    /// A pass whose capacity hint is far too small grows its tables as the
+    /// rows come (`room_for`, between batches of rows) and gives the same
+    /// voxels and pixel map, bit for bit.
+    #[test]
+    fn a_pass_past_its_capacity_hint_grows_between_rows() {
+        let (w, h) = (700, 160);
+        let depth = depth_image(w, h);
+        let intr = Intrinsics::new(w, h, 600.0, 610.0, 350.3, 79.1).unwrap();
+        let (scan, grid, seen) = scan_and_grid(&depth, &intr);
+        let pass = |hint: usize| {
+            let mut map = vec![-7i32; scan.row_start(h as usize)];
+            let voxels = band_pass(
+                &scan,
+                grid,
+                hint,
+                &scan.rows,
+                &scan.y_of_v,
+                Some((&mut map, 0)),
+                rows_pass_u32,
+            )
+            .unwrap();
+            let blocks = voxels.blocks.len();
+            (voxels.finish().unwrap(), map, blocks)
+        };
+        let (want, want_map, blocks) = pass(seen);
+        let (got, got_map, _) = pass(1);
+        assert!(
+            blocks > 64 && want.len() > 6 * CHUNK,
+            "the hint of 1 point must be outgrown"
+        );
+        assert_eq!(got, want);
+        assert_eq!(got_map, want_map);
+    }
+
     #[test]
     fn band_tables_are_sized_for_the_band() {
         let (w, h) = (1400, 200);
         let depth = depth_image(w, h);
         let intr = Intrinsics::new(w, h, 600.0, 610.0, 700.3, 99.1).unwrap();
-        let scan = RowScan::new(DepthImage::U16(&depth), &intr, &DepthOptions::default()).unwrap();
-        let (grid, row_kept) = depth_grid(&scan, 0.004).unwrap().unwrap();
-        let seen: usize = row_kept.iter().map(|&k| k as usize).sum();
-        let whole = band_pass::<u32>(&scan, grid, seen, &scan.rows, &scan.y_of_v, None).unwrap();
+        let (scan, grid, seen) = scan_and_grid(&depth, &intr);
+        let whole = band_pass(
+            &scan,
+            grid,
+            seen,
+            &scan.rows,
+            &scan.y_of_v,
+            None,
+            rows_pass_u32,
+        )
+        .unwrap();
         let rows = MIN_BAND_ROWS;
-        let band = band_pass::<u32>(
+        let band = band_pass(
             &scan,
             grid,
             seen,
             &scan.rows[..rows],
             &scan.y_of_v[..rows],
             None,
+            rows_pass_u32,
         )
         .unwrap();
         let share = rows * w as usize;
