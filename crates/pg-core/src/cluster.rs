@@ -65,7 +65,7 @@ pub fn dbscan(points: &[Point3], eps: f64, min_points: usize) -> Result<Clusteri
     }
     crate::check_positive(eps, "eps")?;
     if let Some(cells) = CellGrid::new(points, eps)? {
-        return Ok(cells.dbscan(points, eps, min_points));
+        return cells.dbscan(points, eps, min_points);
     }
     let grid = RadiusGrid::new(points, eps)?;
     let is_core = grid.core_flags(eps, min_points);
@@ -92,7 +92,7 @@ pub fn euclidean_clusters(
     crate::check_positive(eps, "eps")?;
     // Every point is core (min_points = 1): components of the eps graph.
     let comp = match CellGrid::new(points, eps)? {
-        Some(cells) => cells.dbscan(points, eps, 1),
+        Some(cells) => cells.dbscan(points, eps, 1)?,
         None => {
             let grid = RadiusGrid::new(points, eps)?;
             expand(&grid, eps, &vec![true; points.len()])
@@ -317,9 +317,8 @@ impl CellGrid {
         // each axis in i32: the loop vectorises (no saturating f64 -> usize).
         let top: [f64; 3] = std::array::from_fn(|k| (dims[k] - 1 - 2 * PAD) as f64);
         let [dx, dy] = [dims[0] as u32, dims[1] as u32];
-        let dense: Vec<u32> = points
-            .iter()
-            .map(|p| {
+        let dense: Vec<u32> = PgError::try_collect(
+            points.iter().map(|p| {
                 let c: [u32; 3] = std::array::from_fn(|k| {
                     // In range by construction; the clamps guard rounding
                     // at hi (and make the conversion below defined).
@@ -331,17 +330,19 @@ impl CellGrid {
                     cell as u32 + PAD as u32
                 });
                 (c[2] * dy + c[1]) * dx + c[0]
-            })
-            .collect();
+            }),
+            "the DBSCAN grid's cell of each point",
+        )?;
         // Counting sort by cell. Cells are numbered in the order the points
         // first touch them, in one branch-free pass (a scan of the dense
         // grid for occupied cells cost more than the points' own passes;
         // no result depends on the numbering, see `dbscan`).
-        let mut cell_of_dense = vec![0u32; cells];
+        let n = points.len();
+        let mut cell_of_dense = PgError::try_filled(cells, 0u32, "the DBSCAN grid")?;
         // At most one cell per point.
-        let mut dense_of_cell = vec![0u32; points.len()];
-        let mut count = vec![0u32; points.len()];
-        let mut cell_of_point = vec![0u32; points.len()];
+        let mut dense_of_cell = PgError::try_filled(n, 0u32, "the DBSCAN cells")?;
+        let mut count = PgError::try_filled(n, 0u32, "the DBSCAN cell counts")?;
+        let mut cell_of_point = PgError::try_filled(n, 0u32, "the DBSCAN cell of each point")?;
         let mut next = 0u32;
         // Consecutive points mostly share a cell (a cloud in scan or voxel
         // order): a run of them takes the cell of its first and adds its
@@ -371,16 +372,17 @@ impl CellGrid {
         }
         let n_cells = next as usize;
         dense_of_cell.truncate(n_cells);
-        let mut start = Vec::with_capacity(n_cells + 1);
+        let mut start = PgError::try_vec(n_cells + 1, "the DBSCAN cell starts")?;
         let mut total = 0u32;
         for &c in &count[..n_cells] {
             start.push(total);
             total += c;
         }
         start.push(total);
-        let mut fill: Vec<u32> = start[..n_cells].to_vec();
-        let mut order = vec![0u32; points.len()];
-        let mut sorted = vec![[0f64; 3]; points.len()];
+        let mut fill =
+            PgError::try_collect(start[..n_cells].iter().copied(), "the DBSCAN cell fill")?;
+        let mut order = PgError::try_filled(n, 0u32, "the DBSCAN point order")?;
+        let mut sorted = PgError::try_filled(n, [0f64; 3], "the DBSCAN sorted points")?;
         for (i, (&c, p)) in cell_of_point.iter().zip(points).enumerate() {
             let k = fill[c as usize] as usize;
             fill[c as usize] += 1;
@@ -472,12 +474,14 @@ impl CellGrid {
         dx * dx + dy * dy + dz * dz
     }
 
-    fn dbscan(&self, points: &[Point3], eps: f64, min_points: usize) -> Clustering {
+    /// DBSCAN on the grid; [`PgError::OutOfMemory`] when its per-point or
+    /// per-cell tables cannot be allocated.
+    fn dbscan(&self, points: &[Point3], eps: f64, min_points: usize) -> Result<Clustering> {
         let n = points.len();
         let eps2 = eps * eps;
         let cells = self.cell_count();
         // Core flags by sorted position.
-        let mut core = vec![false; n];
+        let mut core = PgError::try_filled(n, false, "the DBSCAN core flags")?;
         for c in 0..cells as u32 {
             let own = self.points_of(c);
             if own.len() >= min_points {
@@ -502,17 +506,19 @@ impl CellGrid {
         }
         // Per cell, its core points (sorted positions), for the pair tests.
         let core_in = |c: u32| self.points_of(c).filter(|&k| core[k]);
-        let has_core: Vec<bool> = (0..cells as u32)
-            .map(|c| core_in(c).next().is_some())
-            .collect();
+        let has_core = PgError::try_collect(
+            (0..cells as u32).map(|c| core_in(c).next().is_some()),
+            "the DBSCAN core cells",
+        )?;
         // Per cell, the box of its core points: a cell or point at least eps
         // from a box has no core point of that box's cell within eps, so its
         // pair tests are skipped (most of the cells two cells away).
-        let core_box: Vec<CoreBox> = (0..cells as u32)
-            .map(|c| CoreBox::of(core_in(c).map(|k| &self.sorted[k])))
-            .collect();
+        let core_box = PgError::try_collect(
+            (0..cells as u32).map(|c| CoreBox::of(core_in(c).map(|k| &self.sorted[k]))),
+            "the DBSCAN core boxes",
+        )?;
         let far = |gap2: f64| gap2 * (1.0 - PRUNE_MARGIN) >= eps2;
-        let mut parent: Vec<u32> = (0..cells as u32).collect();
+        let mut parent = PgError::try_collect(0..cells as u32, "the DBSCAN union-find")?;
         // A cell's occupied forward (then all) neighbours.
         let mut near = [0u32; NEAR_SLOTS];
         for c in 0..cells as u32 {
@@ -550,12 +556,12 @@ impl CellGrid {
             }
         }
         // Cluster numbers in order of each component's first core point.
-        let mut position = vec![0u32; n];
+        let mut position = PgError::try_filled(n, 0u32, "the DBSCAN point positions")?;
         for (k, &i) in self.order.iter().enumerate() {
             position[i as usize] = k as u32;
         }
-        let mut label_of_root = vec![NOISE; cells];
-        let mut labels = vec![NOISE; n];
+        let mut label_of_root = PgError::try_filled(cells, NOISE, "the DBSCAN cluster labels")?;
+        let mut labels = PgError::try_filled(n, NOISE, "the DBSCAN labels")?;
         let mut next_label = 0i32;
         for i in 0..n {
             if core[position[i] as usize] {
@@ -593,10 +599,10 @@ impl CellGrid {
                 labels[i] = best;
             }
         }
-        Clustering {
+        Ok(Clustering {
             labels,
             n_clusters: next_label as usize,
-        }
+        })
     }
 }
 
@@ -785,7 +791,11 @@ mod tests {
                 pts.extend(std::iter::repeat_n(b, 12));
                 let want = brute_dbscan(&pts, eps, 10);
                 let cells = CellGrid::new(&pts, eps).unwrap().expect("dense grid");
-                assert_eq!(cells.dbscan(&pts, eps, 10).labels, want, "{dir:?} {scale}");
+                assert_eq!(
+                    cells.dbscan(&pts, eps, 10).unwrap().labels,
+                    want,
+                    "{dir:?} {scale}"
+                );
             }
         }
     }
@@ -818,7 +828,7 @@ mod tests {
             let Some(cells) = CellGrid::new(&pts, eps).unwrap() else {
                 panic!("dense grid expected");
             };
-            let fast = cells.dbscan(&pts, eps, min_points);
+            let fast = cells.dbscan(&pts, eps, min_points).unwrap();
             let grid = RadiusGrid::new(&pts, eps).unwrap();
             let slow = expand(&grid, eps, &grid.core_flags(eps, min_points));
             assert_eq!(fast, slow, "eps={eps} min={min_points}");

@@ -90,6 +90,16 @@ impl PgError {
             bytes: (v.len().saturating_add(additional)).saturating_mul(std::mem::size_of::<T>()),
         })
     }
+    /// The items of `items` (as many as it says it has), or
+    /// [`PgError::OutOfMemory`] naming `what`.
+    pub(crate) fn try_collect<T>(
+        items: impl ExactSizeIterator<Item = T>,
+        what: &'static str,
+    ) -> Result<Vec<T>> {
+        let mut v = Self::try_vec(items.len(), what)?;
+        v.extend(items);
+        Ok(v)
+    }
     /// `len` copies of `value`, or [`PgError::OutOfMemory`].
     pub(crate) fn try_filled<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>> {
         let mut v = Self::try_vec(len, what)?;
