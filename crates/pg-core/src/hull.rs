@@ -444,14 +444,19 @@ simd_dispatch! {
     /// Plane coordinates of `points[ix]` as two columns (indices checked by
     /// the caller). Indices are clamped in the loop, so it has no bounds
     /// check to stop it vectorising (gathers).
-    fn project_indexed(frame: &PlaneFrame, points: &[Point3], ix: &[u32]) -> (Vec<f64>, Vec<f64>) {
+    fn project_indexed(
+        frame: &PlaneFrame,
+        points: &[Point3],
+        ix: &[u32],
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
         let last = points.len().saturating_sub(1);
-        let (mut u, mut v) = (vec![0f64; ix.len()], vec![0f64; ix.len()]);
+        let column = || PgError::try_filled(ix.len(), 0f64, "the hull's plane coordinates");
+        let (mut u, mut v) = (column()?, column()?);
         for ((&i, uo), vo) in ix.iter().zip(&mut u).zip(&mut v) {
             let p = points.get((i as usize).min(last)).copied().unwrap_or_default();
             [*uo, *vo] = frame.to_2d(&p);
         }
-        (u, v)
+        Ok((u, v))
     }
 }
 
@@ -710,7 +715,7 @@ fn plane_hull_with(
     };
     let ix = band.as_deref().or(idx);
     let (u, v) = match ix {
-        Some(ix) => project_indexed(&frame, points, ix),
+        Some(ix) => project_indexed(&frame, points, ix)?,
         None => points
             .iter()
             .map(|p| -> (f64, f64) { frame.to_2d(p).into() })

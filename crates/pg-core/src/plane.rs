@@ -233,12 +233,13 @@ fn inlier_pass(
     thr: f64,
     shift: Vector3<f64>,
     moments: bool,
-) -> InlierPass {
+) -> Result<InlierPass> {
     let plane = PlaneF32::new(n, d, thr);
     let shift3 = [shift.x, shift.y, shift.z];
     // With the AVX2 kernel's spare slots, so that its `reserve` does not
-    // reallocate (copying the whole empty capacity).
-    let mut inliers = Vec::with_capacity(points.len() + INLIER_STORE_SPARE);
+    // reallocate (copying the whole empty capacity); fallible, so a cloud
+    // too large for memory is an error, not an abort.
+    let mut inliers = PgError::try_vec(points.len() + INLIER_STORE_SPARE, "the plane inliers")?;
     let mut lanes: MomentLanes = [[0.0; 4]; 9];
     let quads = &points[..points.len() / 4 * 4];
     if has_avx2() {
@@ -260,12 +261,12 @@ fn inlier_pass(
     }
     let total = |l: &[f64; 4]| l.iter().sum::<f64>();
     let sums: [f64; 9] = std::array::from_fn(|m| if moments { total(&lanes[m]) } else { 0.0 });
-    InlierPass {
+    Ok(InlierPass {
         inliers,
         shift,
         sum: Vector3::new(sums[0], sums[1], sums[2]),
         sum_sq: [sums[3], sums[4], sums[5], sums[6], sums[7], sums[8]],
-    }
+    })
 }
 
 /// The scalar kernel of [`score`]: lanes `k` of `count` / `sse` take points
@@ -527,7 +528,7 @@ fn checked_sample(points: &[Point3], stride: usize) -> Result<Vec<Point3>> {
     // A multiple of the stride, so each block's picks start at its first
     // point; about 24 KB, so the block is still in L1 when it is picked.
     let block = stride * (2048 / stride).max(1);
-    let mut sample = Vec::with_capacity(points.len() / stride + 1);
+    let mut sample = PgError::try_vec(points.len() / stride + 1, "the plane's scoring sample")?;
     for chunk in points.chunks(block) {
         if crate::any_non_finite(chunk.as_flattened()) {
             return Err(crate::non_finite_error(points, "points"));
@@ -710,10 +711,10 @@ fn segment_plane_sampled(
     // The first refit starts from the sample's inliers of the hypothesis (its
     // least-squares plane is as good a start as the full cloud's), unless the
     // sample holds fewer than three of them.
-    let mut pass = inlier_pass(&sample, &n, d, thr, shift, true);
+    let mut pass = inlier_pass(&sample, &n, d, thr, shift, true)?;
     let mut on_sample = sampled;
     if on_sample && pass.inliers.len() < 3 {
-        (pass, on_sample) = (inlier_pass(points, &n, d, thr, shift, true), false);
+        (pass, on_sample) = (inlier_pass(points, &n, d, thr, shift, true)?, false);
     }
     for refit_no in 0..REFITS {
         if pass.inliers.len() < 3 {
@@ -733,9 +734,9 @@ fn segment_plane_sampled(
         // the cloud. The last refit's inliers are counted on every point.
         let last = refit_no + 1 == REFITS;
         let refit = if on_sample && !last {
-            inlier_pass(&sample, &rn, rd, thr, centroid, true)
+            inlier_pass(&sample, &rn, rd, thr, centroid, true)?
         } else {
-            inlier_pass(points, &rn, rd, thr, centroid, !last)
+            inlier_pass(points, &rn, rd, thr, centroid, !last)?
         };
         if refit.inliers.len() < 3 {
             break; // numerically broken refit (overflow); keep what we had
@@ -744,7 +745,7 @@ fn segment_plane_sampled(
     }
     if on_sample {
         // No refit was taken: the hypothesis's own inliers, on every point.
-        pass = inlier_pass(points, &n, d, thr, shift, false);
+        pass = inlier_pass(points, &n, d, thr, shift, false)?;
     }
     if pass.inliers.len() < 3 {
         return Err(PgError::not_found(
