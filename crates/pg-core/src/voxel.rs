@@ -908,9 +908,10 @@ impl<K: Key> Voxels<K> {
                 }
             }
         }
-        let mut remap = PgError::try_vec(band_slots, "a band's voxel numbers")?;
-        remap.extend(slot_here.iter().skip(1).map(|&s| s - 1));
-        Ok(remap)
+        PgError::try_collect(
+            slot_here.iter().skip(1).map(|&s| s - 1),
+            "a band's voxel numbers",
+        )
     }
 
     /// The centroids, in slot order, or [`PgError::OutOfMemory`].
@@ -1407,11 +1408,10 @@ fn band_pass<K: Key>(
     let mut done = 0;
     while done < rows.len() {
         let left = rows.len() - done;
-        let mut batch = (voxels.room() / ncols.max(1)).min(left);
-        if batch == 0 {
+        if voxels.room() < ncols {
             voxels.room_for(ROOM_ROWS.min(left).saturating_mul(ncols))?;
-            batch = (voxels.room() / ncols.max(1)).clamp(1, left);
         }
+        let batch = (voxels.room() / ncols.max(1)).clamp(1, left);
         let at = done..done + batch;
         // By value, not by reference: held in the pass's own frame, the
         // tables' fields stay in registers (1.5 % fewer instructions).
